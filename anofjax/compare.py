@@ -63,6 +63,9 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   config.unlock()
   config.train.seed = seed
   config.eval.seed = seed
+  # The table shows AnoF-Diff's two scorers and every other method's default one; alternatives of a
+  # baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
+  config.eval.default_only = method not in ("anofdiff", "ablation")
   _set(config, overrides)
   config.lock()
   return train_lib.train_and_evaluate(config, wd, progress=progress)["rows"]

@@ -46,7 +46,8 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
   ec = config.eval
   key = jax.random.PRNGKey(ec.seed)
   rows = []
-  for i, name in enumerate(detector.scorers):
+  names = detector.scorers[:1] if ec.default_only else detector.scorers
+  for i, name in enumerate(names):
     cal, test, kinds = splits["calibration"], splits["test"], splits["test_kind"]
     if name == "iterative":
       if not ec.iterative:

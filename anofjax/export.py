@@ -3,10 +3,14 @@ scaling constants, timesteps and threshold, in one file a robot-side process loa
 training code or configs (it needs only jax).
 
 File layout (a zip): `scorer.stablehlo` (jax.export serialisation) and `meta.json`.
+
+python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams 1]
+exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import zipfile
 
@@ -42,3 +46,35 @@ def load_scorer(path: str):
                     jnp.asarray(cond, jnp.float32), jnp.asarray(key, jnp.uint32))
 
   return call, meta
+
+
+def export_workdir(workdir: str, path: str, streams: int = 1) -> dict:
+  """Export the workdir's default scorer for batches of `streams` windows, with its calibrated
+  threshold (workdir/online.json), rule, K timesteps and scaling constants in the metadata."""
+  from anofjax import checkpoint, online_eval, scoring
+  from anofjax.data import scaling
+
+  calib = online_eval.load_threshold(workdir)
+  restored = checkpoint.restore_for_inference(workdir)
+  model = restored["model"]
+  spec, scorer = model.spec, next(iter(model.scorers))
+  fn = scoring.raw_score_fn(model.scorers[scorer], spec["length"], spec["dims"])
+  meta = dict(threshold=calib["threshold"], rule=calib["rule"], calibration_runs=calib["calibration_runs"],
+              scorer=scorer, timesteps=list(spec["hp"].get("timesteps", [])), method=spec["method"],
+              step=restored["step"], scaler=scaling.to_json(restored["params"]["scaler"]))
+  export_scorer(fn, restored["params"], streams, spec["length"], spec["dims"], path, meta)
+  return meta
+
+
+def main(argv=None) -> None:
+  ap = argparse.ArgumentParser(prog="python -m anofjax.export", description=__doc__.split("\n\n")[0])
+  ap.add_argument("--workdir", required=True)
+  ap.add_argument("--out", required=True)
+  ap.add_argument("--streams", type=int, default=1, help="windows per call (robots scored together)")
+  args = ap.parse_args(argv)
+  meta = export_workdir(args.workdir, args.out, args.streams)
+  print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
+
+
+if __name__ == "__main__":
+  main()

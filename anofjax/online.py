@@ -47,15 +47,17 @@ def push(buf: Buffer, force, state, cond, active) -> Buffer:
 
 
 def make_step(score_fn):
-  """step(params, buf, force, state, cond, active, key) -> (buf, scores [S], ready [S]), jitted.
+  """step(params, buf, force, state, cond, active, key, i) -> (buf, scores [S], ready [S]), jitted.
 
   score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.scoring.load_scorer).
-  The buffer is donated: the robot loop holds one copy of it.
+  The window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in
+  call would cost a dispatch per sample). The buffer is donated: the robot loop holds one copy of it.
   """
 
-  def step(params, buf, force, state, cond, active, key):
+  def step(params, buf, force, state, cond, active, key, i):
     buf = push(buf, force, state, cond, active)
-    scores = score_fn(params, {"force": buf.force, "state": buf.state, "cond": buf.cond}, key)
+    scores = score_fn(params, {"force": buf.force, "state": buf.state, "cond": buf.cond},
+                      jax.random.fold_in(key, i))
     ready = buf.count >= buf.force.shape[1]
     return buf, jnp.where(ready, scores, 0.0), ready
 
@@ -81,7 +83,9 @@ class StreamingDetector:
     self._step = make_step(score_fn)
     self._key = jax.random.PRNGKey(seed)
     self._i = 0
-    self._last = [None] * n_streams  # last good (force, state, cond) per stream, for "hold"
+    # last good sample per stream, for "hold"
+    self._last = tuple(np.zeros((n_streams, dims[r]), np.float32) for r in ("force", "state", "cond"))
+    self._have = np.zeros(n_streams, bool)
     self._t = np.full(n_streams, np.nan)
 
   def reset(self, streams=None) -> None:
@@ -108,21 +112,25 @@ class StreamingDetector:
             raise ValueError(f"timestamp gap > {self.max_gap} s on stream(s) {np.flatnonzero(gap).tolist()}")
           self.reset(np.flatnonzero(gap))
       self._t = t
-    for i in range(self.n):
-      if np.isfinite(f[i]).all() and np.isfinite(s[i]).all() and np.isfinite(c[i]).all():
-        self._last[i] = (f[i].copy(), s[i].copy(), c[i].copy())
-        continue
+    good = np.isfinite(f).all(1) & np.isfinite(s).all(1) & np.isfinite(c).all(1)
+    if not good.all():
+      bad = ~good
       if self.policy == "raise":
-        raise ValueError(f"stream {i}: NaN/inf in the sample; policy bad_sample='raise'")
-      if self.policy == "hold" and self._last[i] is not None:
-        f[i], s[i], c[i] = self._last[i]
-      else:  # skip (or hold before any good sample): the window does not advance
-        active[i] = False
-        f[i], s[i], c[i] = 0.0, 0.0, 0.0
-    key = jax.random.fold_in(self._key, self._i)
+        raise ValueError(f"stream(s) {np.flatnonzero(bad).tolist()}: NaN/inf in the sample; "
+                         "policy bad_sample='raise'")
+      held = bad & self._have if self.policy == "hold" else np.zeros_like(bad)
+      for new, last in zip((f, s, c), self._last):
+        new[held] = last[held]
+        new[bad & ~held] = 0.0
+      active = ~(bad & ~held)  # skip (or hold before any good sample): the window does not advance
+    if self.policy == "hold":
+      for new, last in zip((f, s, c), self._last):
+        last[good] = new[good]
+      self._have |= good
+    self.buf, score, ready = self._step(self.params, self.buf, f, s, c, active, self._key,
+                                        np.uint32(self._i & 0xFFFFFFFF))
     self._i += 1
-    self.buf, score, ready = self._step(self.params, self.buf, f, s, c, jnp.asarray(active), key)
-    score, ready = np.asarray(score), np.asarray(ready)
+    score, ready = jax.device_get((score, ready))
     return dict(score=score, ready=ready, alarm=ready & (score > self.threshold), threshold=self.threshold)
 
 
@@ -152,7 +160,9 @@ def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dic
   """One episode's online outcome from per-step alarms [T] and labels [T].
 
   Anomalous episode: detected if an alarm rises at or after the onset (alarms before it are false
-  alarms); delay = first such alarm - onset, in s. Normal episode: number of alarm onsets (rising edges).
+  alarms); delay = first such alarm - onset, in s; early = the first alarm came before the onset, so
+  a robot that stops at its first alarm (Algorithm 1) would have stopped a still-normal run. Normal
+  episode: number of alarm onsets (rising edges).
   """
   alarm, label = np.asarray(alarm, bool), np.asarray(label, bool)
   rises = np.flatnonzero(alarm & ~np.r_[False, alarm[:-1]])
@@ -161,12 +171,13 @@ def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dic
   onset = int(np.flatnonzero(label)[0])
   early = rises[rises < onset]
   late = np.flatnonzero(alarm[onset:])
-  return dict(anomalous=True, false_alarms=int(len(early)), detected=bool(len(late)),
+  return dict(anomalous=True, false_alarms=int(len(early)), detected=bool(len(late)), early=bool(len(early)),
               delay_s=float(late[0] / rate_hz) if len(late) else None, duration_s=len(alarm) / rate_hz)
 
 
 def summarize(per_episode: list[dict]) -> dict:
-  """Detection rate and delays over anomalous episodes, false alarms per normal episode and per hour."""
+  """Detection rate and delays over anomalous episodes, stops before the onset, false alarms per
+  normal episode and per hour of normal operation."""
   anom = [e for e in per_episode if e["anomalous"]]
   norm = [e for e in per_episode if not e["anomalous"]]
   delays = [e["delay_s"] for e in anom if e["detected"]]
@@ -176,6 +187,8 @@ def summarize(per_episode: list[dict]) -> dict:
       detected_fraction=float(np.mean([e["detected"] for e in anom])) if anom else None,
       delay_median_s=float(np.median(delays)) if delays else None,
       delay_p90_s=float(np.percentile(delays, 90)) if delays else None,
+      early_stop_fraction=float(np.mean([e["early"] for e in anom])) if anom else None,
       false_alarms_per_normal_episode=fa / len(norm) if norm else None,
+      normal_episodes_with_alarm=float(np.mean([e["false_alarms"] > 0 for e in norm])) if norm else None,
       false_alarms_per_hour=fa / hours if hours else None,
       n_anomalous=len(anom), n_normal=len(norm))

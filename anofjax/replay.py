@@ -2,14 +2,16 @@
 
 python -m anofjax.replay --workdir runs/socket --task socket --episode 25 --out docs/replay-socket.png
 
-Threshold: the paper's online rule by default — the maximum score over `--calibration-runs` normal
-calibration episodes streamed the same way (`--rule max|mean_std|quantile`).
+Threshold: the one `python -m anofjax.online_eval` saved in the workdir (online.json) if there is one;
+otherwise, or with `--rule`, calibrated here: by default the paper's online rule, the maximum score
+over `--calibration-runs` normal calibration episodes streamed the same way.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import matplotlib
 
@@ -17,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anofjax import checkpoint, online, scoring  # noqa: E402
+from anofjax import checkpoint, online, online_eval, scoring  # noqa: E402
 from anofjax.data import simulated  # noqa: E402
 
 
@@ -38,7 +40,8 @@ def main(argv=None) -> None:
   ap.add_argument("--task", required=True)
   ap.add_argument("--episode", type=int, default=None, help="test episode index (default: first anomalous)")
   ap.add_argument("--calibration-runs", type=int, default=3)
-  ap.add_argument("--rule", default="max", choices=["max", "mean_std", "quantile"])
+  ap.add_argument("--rule", default=None, choices=["max", "mean_std", "quantile"],
+                  help="calibrate here with this rule instead of using the workdir's online.json")
   ap.add_argument("--seed", type=int, default=0)
   ap.add_argument("--out", required=True)
   args = ap.parse_args(argv)
@@ -50,8 +53,13 @@ def main(argv=None) -> None:
   eps = simulated.load(args.task, seed=args.seed)
   offline = json.load(open(f"{args.workdir}/eval.json"))["rows"][0]  # its threshold is drawn too
   det = online.StreamingDetector(fn, params, length, dims, threshold=np.inf)
-  cal = [stream_episode(det, eps["calibration"].episode(i)) for i in range(args.calibration_runs)]
-  tau = online.calibrate([c[np.isfinite(c)] for c in cal], args.rule)
+  if args.rule is None and os.path.exists(os.path.join(args.workdir, online_eval.ONLINE_FILE)):
+    saved = online_eval.load_threshold(args.workdir)
+    tau, rule, runs = saved["threshold"], saved["rule"], saved["calibration_runs"]
+  else:
+    rule, runs = args.rule or "max", args.calibration_runs
+    cal = [stream_episode(det, eps["calibration"].episode(i)) for i in range(runs)]
+    tau = online.calibrate([c[np.isfinite(c)] for c in cal], rule)
   test = eps["test"]
   i = args.episode if args.episode is not None else int(np.flatnonzero(test.episode_kind != "normal")[0])
   ep = test.episode(i)
@@ -64,7 +72,7 @@ def main(argv=None) -> None:
   for c, n in enumerate(test.meta["force_names"][3:6]):
     ax[1].plot(t, ep["force"][:, 3 + c], lw=0.8, label=n)
   ax[2].plot(t, s, color="k", lw=1, label="score (parallel, K=10)")
-  ax[2].axhline(tau, color="tab:red", ls="--", label=f"tau ({args.rule} of {args.calibration_runs} normal runs)")
+  ax[2].axhline(tau, color="tab:red", ls="--", label=f"tau ({rule} of {runs} normal runs)")
   ax[2].axhline(offline["threshold"], color="tab:gray", ls=":", label="offline tau (mean + 0.5 std)")
   for a in ax:
     a.fill_between(t, 0, 1, where=ep["label"].astype(bool), color="red", alpha=0.12,

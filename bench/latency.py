@@ -1,7 +1,9 @@
 """Per-new-sample latency of the streaming detector (push one sample, score the newest window).
 
-python bench/latency.py [--down-dims 16,32,64] [--length 64] [--streams 1 8] [--samples 300]
-Prints JSON: p50 / p99 in ms per call for each stream count, K = 10, on this machine.
+python bench/latency.py [--down-dims 16,32] [--length 64] [--streams 1 8] [--samples 300]
+python bench/latency.py --workdir runs/socket-online   # a trained model, its own size and K
+Prints JSON: p50 / p99 in ms per call for each stream count on this machine, and how many versions of
+the step were compiled (1: no recompilation after the first sample).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import time
 import jax
 import numpy as np
 
-from anofjax import diffusion, online, scoring
+from anofjax import checkpoint, diffusion, online, scoring
 
 
 def main() -> None:
@@ -24,19 +26,28 @@ def main() -> None:
   ap.add_argument("--length", type=int, default=64)
   ap.add_argument("--streams", type=int, nargs="+", default=[1, 8])
   ap.add_argument("--samples", type=int, default=300)
+  ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
   args = ap.parse_args()
-  dims = {"force": 6, "state": 9, "cond": 9}
-  spec = diffusion.Spec(length=args.length, force_dim=6, state_dim=9, cond_dim=9,
-                        down_dims=tuple(int(d) for d in args.down_dims.split(",")))
-  params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
-            "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
-  fn = scoring.make_parallel_score_fn(spec)  # K = 10, the paper's timesteps
+  if args.workdir:
+    restored = checkpoint.restore_for_inference(args.workdir)
+    model, params = restored["model"], restored["params"]
+    length, dims, hp = model.spec["length"], model.spec["dims"], model.spec["hp"]
+    fn = scoring.raw_score_fn(next(iter(model.scorers.values())), length, dims)
+    down, k = ",".join(map(str, hp["down_dims"])), len(hp["timesteps"])
+  else:
+    length, dims, down, k = args.length, {"force": 6, "state": 9, "cond": 9}, args.down_dims, 10
+    spec = diffusion.Spec(length=length, force_dim=6, state_dim=9, cond_dim=9,
+                          down_dims=tuple(int(d) for d in down.split(",")))
+    params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
+              "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
+    fn = scoring.make_parallel_score_fn(spec)  # K = 10, the paper's timesteps
   out = dict(machine=f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
-                     f"{jax.devices()[0].platform}", down_dims=args.down_dims, length=args.length, K=10, rows=[])
+                     f"{jax.devices()[0].platform}", workdir=args.workdir, down_dims=down, length=length, K=k,
+             rows=[])
   rng = np.random.default_rng(0)
   for s in args.streams:
-    det = online.StreamingDetector(fn, params, args.length, dims, threshold=1e9, n_streams=s)
-    sample = lambda: (rng.standard_normal((s, 6)), rng.standard_normal((s, 9)), rng.standard_normal((s, 9)))
+    det = online.StreamingDetector(fn, params, length, dims, threshold=1e9, n_streams=s)
+    sample = lambda: tuple(rng.standard_normal((s, dims[r])) for r in ("force", "state", "cond"))
     t0 = time.perf_counter()
     det.feed(*sample())
     compile_s = time.perf_counter() - t0

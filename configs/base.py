@@ -3,11 +3,13 @@
   smoke     tiny data and network: train + evaluate in well under a minute on a CPU (tests)
   ablation  the paper's diffusion ablation: diffuse every channel, no conditioning
   paper     paper-scale data and network, for a GPU
+  online    the streaming detector's network: small enough for p99 <= 5 ms per sample on a 2-core CPU
+            (bench/latency.py), everything else as the default
 """
 
 import ml_collections
 
-VARIANTS = ("smoke", "ablation", "paper")
+VARIANTS = ("smoke", "ablation", "paper", "online")
 
 
 def get_base_config(task: str) -> ml_collections.ConfigDict:
@@ -60,6 +62,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.iterative_start = 100  # the full reverse chain, as in the paper
   e.iterative_clip = 1.0  # clip each step's x0 prediction to the scaled range (0 = off)
   e.iterative_windows = 1000  # per split; the chain costs T / K = 10x the parallel score
+  e.default_only = False  # score with the method's default (first) scorer only, not its alternatives
   return c
 
 
@@ -103,7 +106,7 @@ def apply_variants(c: ml_collections.ConfigDict, arg: str) -> ml_collections.Con
   for v in [a for a in (arg or "").split(",") if a]:
     if v not in VARIANTS:
       raise ValueError(f"unknown config variant {v!r}; choose from {VARIANTS} (comma-separated)")
-    if v in ("ablation", "paper") and c.model.method != "anofdiff":
+    if v in ("ablation", "paper", "online") and c.model.method != "anofdiff":
       raise ValueError(f"variant {v!r} applies to AnoF-Diff only")
     if v == "smoke":
       c.data.window = 32
@@ -120,5 +123,7 @@ def apply_variants(c: ml_collections.ConfigDict, arg: str) -> ml_collections.Con
       c.train.steps, c.train.batch_size, c.train.learning_rate = 30000, 256, 1e-4
       c.train.warmup_steps = 500
       c.eval.iterative_windows = 0  # all windows
+    elif v == "online":
+      c.model.down_dims = (16, 32)
   c.lock()
   return c

@@ -1,4 +1,4 @@
-"""The simulated nut task. Usage: python train.py --config configs/nut.py[:smoke|ablation|paper]"""
+"""The simulated nut task. Usage: python train.py --config configs/nut.py[:smoke|ablation|paper|online]"""
 
 from configs import base
 

@@ -1,4 +1,4 @@
-"""The simulated placement task. Usage: python train.py --config configs/placement.py[:smoke|ablation|paper]"""
+"""The simulated placement task. Usage: python train.py --config configs/placement.py[:smoke|ablation|paper|online]"""
 
 from configs import base
 

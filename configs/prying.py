@@ -1,4 +1,4 @@
-"""The simulated prying task. Usage: python train.py --config configs/prying.py[:smoke|ablation|paper]"""
+"""The simulated prying task. Usage: python train.py --config configs/prying.py[:smoke|ablation|paper|online]"""
 
 from configs import base
 

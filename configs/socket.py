@@ -1,4 +1,4 @@
-"""The simulated socket task. Usage: python train.py --config configs/socket.py[:smoke|ablation|paper]"""
+"""The simulated socket task. Usage: python train.py --config configs/socket.py[:smoke|ablation|paper|online]"""
 
 from configs import base
 

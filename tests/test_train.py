@@ -12,7 +12,6 @@ from anofjax import train as train_lib
 from anofjax.data import windows
 from anofjax.methods import anofdiff
 from configs import socket as socket_config
-from configs import placement as placement_config
 
 
 def _toy_splits(n=64, L=16):
@@ -72,16 +71,6 @@ def test_unknown_config_keys_and_variants_are_errors():
     cfg.train.stepz = 3
   with pytest.raises(ValueError, match="unknown config variant 'smok'"):
     socket_config.get_config("smok")
-
-
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-  cfg = placement_config.get_config("smoke")
-  cfg.train.steps = 200
-  cfg.eval.iterative_windows = 64
-  workdir = str(tmp_path_factory.mktemp("smoke"))
-  result = train_lib.train_and_evaluate(cfg, workdir, progress=False)
-  return cfg, workdir, result
 
 
 def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):

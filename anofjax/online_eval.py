@@ -1,0 +1,143 @@
+"""Online evaluation of a trained workdir, the way the robot would run it (paper Algorithm 1).
+
+python -m anofjax.online_eval --workdir runs/socket [--runs 3] [--rule max] [--false-alarm-rate 0.01]
+
+1. Calibrate: stream the first `--runs` normal episodes of the calibration split and set tau by each
+   rule of `online.calibrate` (the paper's online rule is "max" over three normal runs).
+2. Stream every test episode and record, per rule, detection delay, detected fraction, stops before
+   the onset and false alarms per normal episode and per hour.
+3. Write `workdir/online.json`: the threshold of `--rule` with its rule and calibration runs (what
+   `anofjax.export` puts in the deployable file, and `replay` draws), every rule's threshold and metrics.
+
+Streaming one sample at a time and scoring every stride-1 window of the episode give the same scores
+(`episode_scores` is tested against `StreamingDetector`), so the episodes are scored in batches here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from anofjax import checkpoint, online, scoring
+
+RULES = ("max", "mean_std", "quantile")
+ONLINE_FILE = "online.json"
+
+
+def make_episode_scorer(score_fn, batch: int = 256):
+  """scores(params, windows, key, steps) -> [B]: window b scored alone with fold_in(key, steps[b]), as
+  `StreamingDetector` scores the window that ends at sample steps[b] of a single stream."""
+
+  def one(params, window, key, step):
+    w = jax.tree.map(lambda a: a[None], window)
+    return score_fn(params, w, jax.random.fold_in(key, step))[0]
+
+  return jax.jit(jax.vmap(one, in_axes=(None, 0, None, 0)))
+
+
+def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256) -> np.ndarray:
+  """[T] score of the window ending at each step of one episode (NaN before the first full window).
+
+  ep: force [T, Df], state [T, Ds], cond [T, Dc]; the window's condition is its last sample's, as in
+  the streaming buffer. Batches are padded to `batch` so one compiled shape serves every episode.
+  """
+  n_steps = len(ep["force"])
+  if n_steps < length:
+    raise ValueError(f"episode of {n_steps} samples is shorter than the window L={length}")
+  ends = np.arange(length - 1, n_steps)
+  view = lambda a: np.lib.stride_tricks.sliding_window_view(a, length, axis=0).transpose(0, 2, 1)
+  force, state = view(ep["force"]), view(ep["state"])  # [T - L + 1, L, D]
+  out = np.full(n_steps, np.nan)
+  for lo in range(0, len(ends), batch):
+    idx = np.arange(lo, min(lo + batch, len(ends)))
+    pad = np.r_[idx, np.full(batch - len(idx), idx[-1])]
+    w = {"force": force[pad], "state": state[pad], "cond": ep["cond"][ends[pad]]}
+    s = scorer(params, w, key, jnp.asarray(ends[pad], jnp.uint32))
+    out[ends[idx]] = np.asarray(s)[:len(idx)]
+  return out
+
+
+def thresholds(cal_scores: list[np.ndarray], k_std: float, false_alarm_rate: float) -> dict:
+  s = [c[np.isfinite(c)] for c in cal_scores]
+  return {r: online.calibrate(s, r, k_std=k_std, false_alarm_rate=false_alarm_rate) for r in RULES}
+
+
+def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], taus: dict, rate_hz: float) -> dict:
+  """{rule: summary} of the test episodes' alarms (score > tau) under each rule's threshold."""
+  out = {}
+  for rule, tau in taus.items():
+    per = [online.episode_metrics(np.isfinite(s) & (s > tau), y, rate_hz) for s, y in zip(test_scores, labels)]
+    out[rule] = dict(threshold=tau, **online.summarize(per))
+  return out
+
+
+def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+        seed: int = 0, batch: int = 256, progress: bool = True) -> dict:
+  from anofjax.data import loading  # the edge that reads episodes
+
+  if rule not in RULES:
+    raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
+  restored = checkpoint.restore_for_inference(workdir)
+  model, meta = restored["model"], restored["meta"]
+  spec = model.spec
+  scorer_name = next(iter(model.scorers))
+  fn = scoring.raw_score_fn(model.scorers[scorer_name], spec["length"], spec["dims"])
+  scorer = make_episode_scorer(fn, batch)
+  eps = loading.load_episodes(ml_collections.ConfigDict(meta["config"]["data"]), progress=progress)
+  normal = np.flatnonzero(eps["calibration"].episode_kind == "normal")
+  if len(normal) < runs:
+    raise ValueError(f"{workdir}: --runs {runs} but the calibration split has {len(normal)} normal episodes")
+  key = jax.random.PRNGKey(seed)
+  score = lambda ep: episode_scores(scorer, restored["params"], ep, spec["length"], key, batch)
+  cal = [score(eps["calibration"].episode(int(i))) for i in normal[:runs]]
+  taus = thresholds(cal, k_std, false_alarm_rate)
+  test = eps["test"]
+  test_scores, labels = [], []
+  for i in range(test.num_episodes):
+    if progress:
+      print(f"\rstreaming test episode {i + 1}/{test.num_episodes}", end="", flush=True)
+    ep = test.episode(i)
+    test_scores.append(score(ep))
+    labels.append(ep["label"])
+  if progress:
+    print()
+  result = dict(threshold=taus[rule], rule=rule, calibration_runs=runs, k_std=k_std,
+                false_alarm_rate=false_alarm_rate, scorer=scorer_name, seed=seed, step=restored["step"],
+                rate_hz=test.meta["rate_hz"], task=test.meta["task"],
+                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"]))
+  with open(os.path.join(workdir, ONLINE_FILE), "w") as f:
+    json.dump(result, f, indent=1)
+  return result
+
+
+def load_threshold(workdir: str) -> dict:
+  """The calibrated threshold a workdir carries: {"threshold", "rule", "calibration_runs", ...}."""
+  path = os.path.join(workdir, ONLINE_FILE)
+  if not os.path.exists(path):
+    raise FileNotFoundError(f"{path} not found: calibrate first with python -m anofjax.online_eval "
+                            f"--workdir {workdir}")
+  with open(path) as f:
+    return json.load(f)
+
+
+def main(argv=None) -> None:
+  ap = argparse.ArgumentParser(prog="python -m anofjax.online_eval", description=__doc__.split("\n\n")[0])
+  ap.add_argument("--workdir", required=True)
+  ap.add_argument("--runs", type=int, default=3, help="normal calibration runs streamed to set tau")
+  ap.add_argument("--rule", default="max", choices=RULES, help="the rule whose threshold is saved")
+  ap.add_argument("--k-std", type=float, default=0.5)
+  ap.add_argument("--false-alarm-rate", type=float, default=0.01, help="per window, for the quantile rule")
+  ap.add_argument("--seed", type=int, default=0)
+  args = ap.parse_args(argv)
+  r = run(args.workdir, args.runs, args.rule, args.k_std, args.false_alarm_rate, args.seed)
+  print(json.dumps({k: v for k, v in r.items()}, indent=1))
+
+
+if __name__ == "__main__":
+  main()

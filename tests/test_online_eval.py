@@ -1,0 +1,125 @@
+"""Online evaluation with a trained model: batched episode scores equal streamed ones, a simulated
+anomalous episode streamed sample by sample alarms after its onset and not before, a normal one not
+at all, and the calibrated threshold travels with the workdir into the exported file."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from anofjax import checkpoint, diffusion, export, online, online_eval, scoring
+
+
+def _stream(det: online.StreamingDetector, ep: dict) -> np.ndarray:
+  det.reset()
+  out = np.full(len(ep["force"]), np.nan)
+  for i in range(len(ep["force"])):
+    r = det.feed(ep["force"][i], ep["state"][i], ep["cond"][i])
+    if r["ready"][0]:
+      out[i] = r["score"][0]
+  return out
+
+
+def test_batched_episode_scores_equal_the_streamed_scores():
+  dims = {"force": 2, "state": 3, "cond": 1}
+  spec = diffusion.Spec(length=8, force_dim=2, state_dim=3, cond_dim=1, down_dims=(8, 16), time_embed_dim=16)
+  params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
+            "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
+  fn = scoring.make_parallel_score_fn(spec, (1, 10, 50))
+  rng = np.random.default_rng(1)
+  ep = {"force": rng.uniform(-1, 1, (30, 2)).astype(np.float32), "state": rng.uniform(-1, 1, (30, 3)).astype(np.float32),
+        "cond": np.repeat(rng.uniform(-1, 1, (1, 1)), 30, 0).astype(np.float32)}
+  streamed = _stream(online.StreamingDetector(fn, params, 8, dims, threshold=1.0, seed=5), ep)
+  batched = online_eval.episode_scores(online_eval.make_episode_scorer(fn), params, ep, 8, jax.random.PRNGKey(5),
+                                       batch=16)  # 23 windows: a full batch and a padded one
+  assert np.isnan(batched[:7]).all() and np.isfinite(batched[7:]).all()
+  np.testing.assert_allclose(batched, streamed, rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match="shorter than the window"):
+    online_eval.episode_scores(online_eval.make_episode_scorer(fn), params, {k: v[:5] for k, v in ep.items()}, 8,
+                               jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+  """A small AnoF-Diff on simulated placement (24 training episodes, 800 steps: the 6 episodes of
+  :smoke leave normal scores too close to the max-of-3 threshold), calibrated by the paper's rule."""
+  from anofjax import train as train_lib
+  from configs import placement as placement_config
+
+  cfg = placement_config.get_config("smoke")
+  cfg.data.episodes.train = (24, 0)
+  cfg.train.steps, cfg.train.save_every = 800, 800
+  cfg.eval.iterative = False
+  workdir = str(tmp_path_factory.mktemp("online"))
+  with pytest.MonkeyPatch.context() as mp:  # module fixtures precede the per-test cache fixture
+    mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+    train_lib.train_and_evaluate(cfg, workdir, progress=False)
+    result = online_eval.run(workdir, runs=3, rule="max", progress=False)
+  return cfg, workdir, result
+
+
+def test_online_json_holds_the_calibrated_threshold_and_metrics(calibrated):
+  cfg, workdir, result = calibrated
+  on_disk = json.load(open(f"{workdir}/online.json"))
+  assert on_disk == json.loads(json.dumps(result))
+  assert on_disk["rule"] == "max" and on_disk["calibration_runs"] == 3
+  rules = on_disk["rules"]
+  assert on_disk["threshold"] == rules["max"]["threshold"]
+  # max over the calibration runs sits above their mean + 0.5 std
+  assert rules["max"]["threshold"] > rules["mean_std"]["threshold"]
+  n_anom, n_norm = cfg.data.episodes["test"][1], cfg.data.episodes["test"][0]
+  for r in rules.values():
+    assert r["n_anomalous"] == n_anom and r["n_normal"] == n_norm
+    assert 0.0 <= r["detected_fraction"] <= 1.0
+  assert online_eval.load_threshold(workdir)["threshold"] == on_disk["threshold"]
+
+
+def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_never(calibrated):
+  """One simulated placement run twice, without and with a 30 N push: identical samples up to the
+  onset, so no alarm before it is the normal run's no alarm at all. Streamed one sample at a time."""
+  from anofjax.sim import runner
+  from anofjax.sim import tasks as tasks_lib
+
+  _, workdir, result = calibrated
+  restored = checkpoint.restore_for_inference(workdir)
+  spec = restored["model"].spec
+  fn = scoring.raw_score_fn(restored["model"].scorers["parallel"], spec["length"], spec["dims"])
+  det = online.StreamingDetector(fn, restored["params"], spec["length"], spec["dims"], result["threshold"])
+  task = tasks_lib.get("placement")
+  params = task.sample(np.random.default_rng(7))
+  t0, t1 = task.execution_window(params)
+  push = runner.Anomaly("push", onset=(t0 + t1) / 2, duration=0.8, magnitude=30.0, direction=(1.0, 0.0, 0.0),
+                        lever=(0.0, 0.0, 0.0))
+  runs = {name: runner.run_episode(task, params, an, np.random.default_rng(1007))
+          for name, an in (("normal", runner.Anomaly()), ("push", push))}
+  rec = runs["push"]
+  onset = int(np.flatnonzero(rec.label)[0])
+  np.testing.assert_array_equal(runs["normal"].force[:onset], rec.force[:onset])
+  scores = {name: _stream(det, dict(force=r.force, state=r.state, cond=r.cond)) for name, r in runs.items()}
+  tau = result["threshold"]
+  assert not (scores["normal"][np.isfinite(scores["normal"])] > tau).any()
+  alarm = np.flatnonzero(np.isfinite(scores["push"]) & (scores["push"] > tau))
+  assert len(alarm) and onset <= alarm[0] <= onset + 20, (onset, alarm[:5])  # within 0.2 s
+
+
+def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrated, tmp_path):
+  _, workdir, result = calibrated
+  path = str(tmp_path / "scorer.anofjax")
+  export.export_workdir(workdir, path, streams=2)
+  call, meta = export.load_scorer(path)
+  assert meta["threshold"] == result["threshold"] and meta["rule"] == "max"
+  assert meta["timesteps"] == [1, 10, 20, 30, 40, 50, 60, 70, 80, 90]
+  fn, params = scoring.load_scorer(workdir)
+  L, d = meta["length"], meta["dims"]
+  rng = np.random.default_rng(0)
+  w = {"force": rng.standard_normal((2, L, d["force"])).astype(np.float32),
+       "state": rng.standard_normal((2, L, d["state"])).astype(np.float32),
+       "cond": rng.standard_normal((2, d["cond"])).astype(np.float32)}
+  key = jax.random.PRNGKey(3)
+  np.testing.assert_allclose(call(w["force"], w["state"], w["cond"], key), jax.jit(fn)(params, w, key), rtol=1e-5)
+
+
+def test_export_without_calibration_says_how_to_calibrate(tmp_path):
+  with pytest.raises(FileNotFoundError, match="anofjax.online_eval"):
+    online_eval.load_threshold(str(tmp_path))
