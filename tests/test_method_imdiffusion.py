@@ -108,6 +108,27 @@ def test_reverse_chain_with_the_exact_noise_predictor_imputes_exactly(toy, condi
   assert float(e_prev[-1].min()) > 0.3  # after the first step the state is still mostly noise
 
 
+def test_clipped_chain_stays_in_the_data_range_when_eps_is_off(toy, monkeypatch):
+  """An eps predictor that under-predicts the noise in proportion to its input (errors that feed back
+  through the chain): clipped, the final imputation stays close; unclipped, the first steps
+  (alpha_bar_T ~ 8e-6) amplify the error until the chain is off by thousands."""
+  train, _, _ = toy
+  parts = imd.Parts(imd._jsonable(dict(imd.DEFAULTS, **imd.SMOKE)), dims_of(train), L)
+  x0 = jnp.clip(all_channels(_jnp({k: v[:4] for k, v in train.items()})), -1.0, 1.0)
+  x2 = jnp.concatenate([x0, x0])
+  s = parts.sched
+
+  def off(params, x_in, ctx, t):
+    ab = s.alpha_bars[t][:, None, None]
+    return (x_in - jnp.sqrt(ab) * x2) / jnp.sqrt(1.0 - ab) - 2.0 * x_in
+
+  parts.predict = off
+  final = lambda: np.asarray(imd.imputation_errors(parts, None, x0, jax.random.PRNGKey(0))[1][0])
+  assert final().max() < 0.5
+  monkeypatch.setattr(imd, "X0_CLIP", 1e9)
+  assert final().min() > 100.0
+
+
 def test_scores_shape_finite_and_deterministic_for_a_key(toy, fitted):
   train, test, _ = toy
   batch = _jnp({k: v[:6] for k, v in test.items()})

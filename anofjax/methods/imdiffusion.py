@@ -20,7 +20,8 @@ conditioning:
 Training: policy ~ U{0, 1}, t ~ U{1..T} and eps per window; the eps-prediction MSE over the masked
 entries only, summed and divided by their count (as in ImDiffusion).
 
-Scoring: both policies run the reverse chain from x_T ~ N(0, I) (batched together); at every step t
+Scoring: both policies run the reverse chain from x_T ~ N(0, I) (batched together), each step
+clipping its x̂0 to the scaled data range (X0_CLIP) and stepping to the posterior mean given it; at every step t
 the imputation error of the masked entries against the observations is recorded, pooled over the two
 policies into one mean absolute error over all L x D entries of the window (their masks partition
 it), e_t [B]. ImDiffusion's ensemble (its "30-3-skip" setting for T = 50) takes the chain's states
@@ -56,6 +57,12 @@ from anofjax import unet as unet_lib
 from anofjax.methods.base import Model, all_channels
 
 NAME = "ImDiffusion"
+# Every reverse step clips its x̂0 to the scaled data range and steps to the posterior mean given it,
+# as common DDPM samplers do (and AnoF-Diff's iterative chain, eval.iterative_clip): at T = 50 the
+# linear schedule ends at alpha_bar_T ~ 8e-6, so an unclipped first step multiplies the eps error by
+# ~360 and the chain never recovers (measured: mean imputation error ~80 on data scaled to [-1, 1],
+# AUROC at chance).
+X0_CLIP = 1.0
 CONDITIONING = ("unconditional", "conditional")
 
 DEFAULTS = dict(
@@ -155,10 +162,10 @@ def imputation_errors(parts: Parts, params, x0, key):
     x_in, ctx = network_inputs(cond, x, y, x2, mask)
     eps_hat = parts.predict(params, x_in, ctx, tb)
     ab = s.alpha_bars[t]
-    x0_hat = (x_in - jnp.sqrt(1.0 - ab) * eps_hat) / jnp.sqrt(ab)
+    x0_hat = jnp.clip((x_in - jnp.sqrt(1.0 - ab) * eps_hat) / jnp.sqrt(ab), -X0_CLIP, X0_CLIP)
     kz, ky = jax.random.split(jax.random.fold_in(k_chain, t))
     sigma = jnp.sqrt(s.post_var[t])  # 0 at t = 1, so the last step returns the mean itself
-    x_prev = schedule_lib.reverse_mean(s, x_in, tb, eps_hat) + sigma * jax.random.normal(kz, x.shape, x.dtype)
+    x_prev = schedule_lib.posterior_mean(s, x0_hat, x_in, tb) + sigma * jax.random.normal(kz, x.shape, x.dtype)
     # The observations' forward trajectory, drawn top-down: y_T ~ q(y_T | x0), then
     # y_{t-1} ~ q(y_{t-1} | y_t, x0) has the joint law of the forward chain without storing T states.
     y_prev = schedule_lib.posterior_mean(s, x2, y, tb) + sigma * jax.random.normal(ky, y.shape, y.dtype)
