@@ -79,7 +79,9 @@ class StreamingDetector:
       raise ValueError(f"bad_sample must be one of {POLICIES}, got {bad_sample!r}")
     self.params, self.length, self.dims, self.threshold = params, length, dims, float(threshold)
     self.n, self.policy, self.max_gap = n_streams, bad_sample, max_gap_s
-    self.buf = init_buffer(n_streams, length, dims)
+    # Committed to the device from the start: the step's outputs are, and a buffer that changed from
+    # uncommitted to committed after the first sample would compile the step a second time.
+    self.buf = jax.device_put(init_buffer(n_streams, length, dims), jax.devices()[0])
     self._step = make_step(score_fn)
     self._key = jax.random.PRNGKey(seed)
     self._i = 0

@@ -101,6 +101,7 @@ def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_neve
   assert not (scores["normal"][np.isfinite(scores["normal"])] > tau).any()
   alarm = np.flatnonzero(np.isfinite(scores["push"]) & (scores["push"] > tau))
   assert len(alarm) and onset <= alarm[0] <= onset + 20, (onset, alarm[:5])  # within 0.2 s
+  assert det._step._cache_size() == 1  # restored (device-committed) params: still one compiled step
 
 
 def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrated, tmp_path):
