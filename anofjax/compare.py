@@ -52,13 +52,15 @@ def _set(config, assignments) -> None:
 
 
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
-            overrides=()) -> list[dict]:
+            overrides=(), finished_only: bool = False) -> list[dict]:
   from anofjax import train as train_lib
 
   wd = os.path.join(root, method, task, f"seed{seed}")
   path = os.path.join(wd, "eval.json")
   if os.path.exists(path):
     return json.load(open(path))["rows"]
+  if finished_only:
+    return []
   config = get_config(method, task, variant)
   config.unlock()
   config.train.seed = seed
@@ -94,8 +96,8 @@ def aggregate(results: list[dict]) -> dict:
 def write_tables(agg: dict, tasks, out: str) -> str:
   labels = list(agg)
   best = {(t, m): max((agg[l][t][m][0] for l in labels if t in agg[l]), default=None) for t in tasks for m in METRICS}
-  head = "| method | " + " | ".join(f"{t} {m}" for t in tasks for m in METRICS) + " |"
-  lines = [head, "|" + "---|" * (1 + len(tasks) * len(METRICS))]
+  head = "| method | " + " | ".join(f"{t} {m}" for t in tasks for m in METRICS) + " | seeds |"
+  lines = [head, "|" + "---|" * (2 + len(tasks) * len(METRICS))]
   rows_csv = []
   for lab in labels:
     cells = []
@@ -108,8 +110,10 @@ def write_tables(agg: dict, tasks, out: str) -> str:
         txt = f"{mean:.3f} ± {std:.3f}" if n > 1 else f"{mean:.3f}"
         cells.append(f"**{txt}**" if best[(t, m)] is not None and mean == best[(t, m)] else txt)
         rows_csv.append(dict(method=lab, task=t, metric=m, mean=mean, std=std, seeds=n))
-    lines.append(f"| {lab} | " + " | ".join(cells) + " |")
-  md = "\n".join(lines) + "\n\nF1_best is an oracle (best threshold on the test labels), as in the paper.\n"
+    seeds = "/".join(str(agg[lab][t]["AUROC"][2]) if t in agg[lab] else "0" for t in tasks)
+    lines.append(f"| {lab} | " + " | ".join(cells) + f" | {seeds} |")
+  md = "\n".join(lines) + ("\n\nF1_best is an oracle (best threshold on the test labels), as in the paper. "
+                           f"seeds: runs per task ({', '.join(tasks)}).\n")
   with open(os.path.join(out, "comparison.md"), "w") as f:
     f.write(md)
   with open(os.path.join(out, "comparison.csv"), "w", newline="") as f:
@@ -163,6 +167,8 @@ def main(argv=None) -> int:
   ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                   help="config override for every run, e.g. --set train.steps=100")
   ap.add_argument("--no-progress", action="store_true")
+  ap.add_argument("--finished-only", action="store_true",
+                  help="train nothing: tabulate the runs that have finished (each cell says its seed count)")
   args = ap.parse_args(argv)
   os.makedirs(args.out, exist_ok=True)
   results = []
@@ -170,7 +176,8 @@ def main(argv=None) -> int:
     for method in args.methods:
       # iForest is deterministic given its seed too, but the paper reports it once: one seed.
       for seed in (args.seeds[:1] if method == "iforest" else args.seeds):
-        rows = run_one(method, task, seed, args.variant, args.workdir, not args.no_progress, args.set)
+        rows = run_one(method, task, seed, args.variant, args.workdir, not args.no_progress, args.set,
+                       args.finished_only)
         results += [dict(r, seed=seed, default=(i == 0)) for i, r in enumerate(rows)]
   with open(os.path.join(args.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)

@@ -37,10 +37,10 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
 def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatch):
   monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   out, wd = str(tmp_path / "out"), str(tmp_path / "wd")
+  sets = ["--set", "train.steps=40", "--set", "eval.iterative_windows=16", "--set", "data.n_test=200", "--set",
+          "data.n_calibration=200"]
   compare.main(["--out", out, "--workdir", wd, "--tasks", "placement", "--methods", "iforest", "anofdiff",
-                "--seeds", "0", "1", "--variant", "smoke", "--set", "train.steps=40", "--set",
-                "eval.iterative_windows=16", "--set", "data.n_test=200", "--set", "data.n_calibration=200",
-                "--no-progress"])
+                "--seeds", "0", "1", "--variant", "smoke", "--no-progress"] + sets)
   md = open(f"{out}/comparison.md").read()
   assert "| iForest |" in md and "| AnoF-Diff (parallel) |" in md and "| AnoF-Diff (iterative) |" in md
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
@@ -56,6 +56,13 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   timed = {r["method"]: r["seconds_per_batch"] for r in speed["rows"]}
   assert set(timed) == {"AnoF-Diff (iterative)", "AnoF-Diff (parallel)"} and "cores" in speed["machine"]
   assert timed["AnoF-Diff (iterative)"] > timed["AnoF-Diff (parallel)"]
+  # --finished-only trains nothing: seed 2 is absent, the table says two seeds per task
+  again = str(tmp_path / "again")
+  compare.main(["--out", again, "--workdir", wd, "--tasks", "placement", "--methods", "anofdiff", "--seeds", "0",
+                "1", "2", "--variant", "smoke", "--finished-only", "--no-progress"] + sets)
+  assert not os.path.exists(f"{wd}/anofdiff/placement/seed2")
+  assert "| AnoF-Diff (parallel) |" in open(f"{again}/comparison.md").read()
+  assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv"))} == {"2"}
 
 
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",
