@@ -13,7 +13,11 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   if dc.source == "sim":
     sizes = {s: tuple(dc.episodes[s]) for s in simulated.SPLITS}
     return simulated.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress)
-  raise ValueError(f"unknown data.source {dc.source!r}; use 'sim'")
+  if dc.source == "csv":
+    from anofjax.data import csv_source
+
+    return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz)
+  raise ValueError(f"unknown data.source {dc.source!r}; use 'sim' or 'csv'")
 
 
 def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:

@@ -79,9 +79,11 @@ def _check_length(ep: Episodes, length: int, what: str) -> None:
 
 
 def _sample(rng: np.random.Generator, n_avail: int, n: int) -> np.ndarray:
-  """n indices out of n_avail, without replacement when possible, sorted for locality."""
+  """n indices out of n_avail, without replacement when possible, sorted for locality; n <= 0: all."""
   if n_avail == 0:
     return np.zeros(0, np.int64)
+  if n <= 0:
+    return np.arange(n_avail)
   return np.sort(rng.choice(n_avail, size=n, replace=n > n_avail))
 
 
@@ -115,12 +117,12 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
   is_normal_ep = ep.episode_kind[e] == "normal"
   normal_pool = np.flatnonzero(is_normal_ep & (lab == 0))
   anom_pool = np.flatnonzero(lab == 1)
-  n_anom = int(round(n * anomalous_fraction))
-  if len(anom_pool) == 0 and n_anom > 0:
+  n_anom = int(round(n * anomalous_fraction)) if n > 0 else -1  # n <= 0: every window, no sampling
+  if len(anom_pool) == 0 and n_anom != 0:
     raise EpisodeFormatError("test: no labelled anomaly in the test episodes")
-  if len(normal_pool) == 0 and n - n_anom > 0:
+  if len(normal_pool) == 0 and (n <= 0 or n - n_anom > 0):
     raise EpisodeFormatError("test: no normal episode in the test episodes")
-  pick = np.concatenate([normal_pool[_sample(rng, len(normal_pool), n - n_anom)],
+  pick = np.concatenate([normal_pool[_sample(rng, len(normal_pool), n - n_anom if n > 0 else 0)],
                          anom_pool[_sample(rng, len(anom_pool), n_anom)]])
   pick = np.sort(pick)
   w = gather(ep, e[pick], s[pick], length)
