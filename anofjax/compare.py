@@ -25,7 +25,8 @@ import numpy as np
 
 METHODS = ("iforest", "conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer", "imdiffusion",
            "ablation", "anofdiff")
-TASKS = ("placement", "prying", "socket", "nut")
+TASKS = ("placement", "prying", "socket", "nut")  # the default: the simulated tasks
+REAL_TASKS = ("uci_robot", "ipa_unscrewing")  # anofjax/data/real.py
 METRICS = ("F1_c", "F1_best", "AUROC")
 
 
@@ -159,7 +160,7 @@ def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 3
 def main(argv=None) -> int:
   ap = argparse.ArgumentParser(prog="python -m anofjax.compare", description=__doc__.split("\n\n")[0])
   ap.add_argument("--out", required=True)
-  ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+  ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS + REAL_TASKS)
   ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
   ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
   ap.add_argument("--variant", default="", help="e.g. smoke")

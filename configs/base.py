@@ -12,11 +12,16 @@ import ml_collections
 VARIANTS = ("smoke", "ablation", "paper", "online")
 
 
+# The real datasets shipped in anofjax/datasets (anofjax/data/real.py): window length and how many
+# windows of each split (0 = every window: these sets are small, sampling would repeat windows).
+REAL = {"uci_robot": dict(window=12), "ipa_unscrewing": dict(window=64)}
+
+
 def get_base_config(task: str) -> ml_collections.ConfigDict:
   c = ml_collections.ConfigDict()
 
   c.data = d = ml_collections.ConfigDict()
-  d.source = "sim"  # simulated tasks, generated on first use and cached
+  d.source = task if task in REAL else "sim"  # simulated tasks are generated on first use and cached
   d.task = task
   d.seed = 0
   d.window = 64  # L, steps (0.64 s at 100 Hz)
@@ -27,6 +32,9 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   d.anomalous_fraction = 0.6  # normal : anomalous = 2 : 3
   d.workers = 0  # simulation processes; 0 = all cores
   d.episodes = ml_collections.ConfigDict({"train": (50, 0), "calibration": (20, 0), "test": (20, 40)})
+  if task in REAL:
+    d.window = REAL[task]["window"]
+    d.n_train = d.n_calibration = d.n_test = 0
 
   c.model = m = ml_collections.ConfigDict()
   m.method = "anofdiff"  # a key of anofjax.methods.MODULES, or "iforest"
@@ -67,7 +75,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
 
 
 IFOREST = {"n_estimators": 100, "max_samples": "auto"}
-TASKS = ("placement", "prying", "socket", "nut")
+TASKS = ("placement", "prying", "socket", "nut") + tuple(REAL)
 
 
 def _smoke_model(c: ml_collections.ConfigDict) -> None:
@@ -109,9 +117,10 @@ def apply_variants(c: ml_collections.ConfigDict, arg: str) -> ml_collections.Con
     if v in ("ablation", "paper", "online") and c.model.method != "anofdiff":
       raise ValueError(f"variant {v!r} applies to AnoF-Diff only")
     if v == "smoke":
-      c.data.window = 32
-      c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "test": (3, 6)})
-      c.data.n_train, c.data.n_calibration, c.data.n_test = 2000, 400, 400
+      if c.data.source == "sim":
+        c.data.window = 32
+        c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "test": (3, 6)})
+        c.data.n_train, c.data.n_calibration, c.data.n_test = 2000, 400, 400
       _smoke_model(c)
       c.train.steps, c.train.warmup_steps, c.train.save_every, c.train.log_every = 300, 30, 100, 50
       c.eval.iterative_windows = 100

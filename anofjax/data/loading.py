@@ -5,7 +5,7 @@ from __future__ import annotations
 import ml_collections
 import numpy as np
 
-from anofjax.data import simulated, windows
+from anofjax.data import real, simulated, windows
 
 
 def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
@@ -13,11 +13,13 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   if dc.source == "sim":
     sizes = {s: tuple(dc.episodes[s]) for s in simulated.SPLITS}
     return simulated.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress)
+  if dc.source in real.DATASETS:
+    return real.load(dc.source)
   if dc.source == "csv":
     from anofjax.data import csv_source
 
     return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz)
-  raise ValueError(f"unknown data.source {dc.source!r}; use 'sim' or 'csv'")
+  raise ValueError(f"unknown data.source {dc.source!r}; use 'sim', 'csv' or one of {real.DATASETS}")
 
 
 def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:

@@ -1,0 +1,63 @@
+"""The two shipped real datasets: splits, roles and labels as documented, normal-only training and
+calibration, and an end-to-end smoke run on UCI that separates its failures better than chance."""
+
+import numpy as np
+import pytest
+
+from anofjax.data import loading, real
+from configs import ipa_unscrewing as ipa_config
+from configs import uci_robot as uci_config
+
+
+def _lengths(ep):
+  return np.diff(np.r_[0, ep.episode_ends])
+
+
+def test_uci_robot_splits_roles_and_labels():
+  eps = loading.load_episodes(uci_config.get_config().data, progress=False)
+  assert [eps[s].num_episodes for s in real.SPLITS] == [65, 22, 329]
+  for s, ep in eps.items():
+    assert ep.force.shape[1] == 6 and ep.state.shape[1] == 0 and ep.cond.shape[1] == 0
+    assert (_lengths(ep) == 15).all()
+  for s in ("train", "calibration"):
+    assert (eps[s].episode_kind == "normal").all() and eps[s].label.sum() == 0
+  test = eps["test"]
+  assert (test.episode_kind == "normal").sum() == 22 and (test.episode_kind == "anomalous").sum() == 307
+  per_episode = np.add.reduceat(test.label, test.episode_starts)
+  np.testing.assert_array_equal(per_episode, np.where(test.episode_kind == "anomalous", 15, 0))
+  phases = {e["phase"] for e in test.meta["episodes"]}
+  assert phases == {"lp1", "lp2", "lp4", "lp5"}
+  # no instance in two splits
+  ids = [{e["instance"] for e in eps[s].meta["episodes"]} for s in real.SPLITS]
+  assert not (ids[0] & ids[1] or ids[0] & ids[2] or ids[1] & ids[2])
+
+
+def test_ipa_unscrewing_keeps_its_own_test_split_and_trains_on_normal_cycles():
+  cfg = ipa_config.get_config()
+  assert cfg.data.window == 64 and cfg.data.n_test == 0
+  eps = loading.load_episodes(cfg.data, progress=False)
+  assert [eps[s].num_episodes for s in real.SPLITS] == [627, 157, 243]
+  assert (eps["test"].episode_kind == "anomalous").sum() == 46
+  for s, ep in eps.items():
+    assert ep.force.shape[1] == 1 and ep.state.shape[1] == 1 and _lengths(ep).min() >= 64
+    assert ep.meta["force_names"] == ["torque"] and ep.meta["state_names"] == ["angle"]
+  files = [{e["file"] for e in eps[s].meta["episodes"]} for s in real.SPLITS]
+  assert not (files[0] & files[1]) and not (files[0] | files[1]) & files[2]
+  # angle is the sampling axis: samples mostly 5.32 deg apart (a few repeat or skip)
+  a = eps["train"].episode(0)["state"][:, 0]
+  assert abs(np.median(np.diff(a)) - 5.32) < 0.01 and (np.diff(a) >= 0).all()
+
+
+def test_unknown_dataset_is_refused():
+  with pytest.raises(ValueError, match="unknown real dataset"):
+    real.load("uci")
+
+
+def test_smoke_run_on_uci_separates_failures(tmp_path):
+  from anofjax import train as train_lib
+
+  cfg = uci_config.get_config("smoke")
+  cfg.eval.iterative = False
+  rows = train_lib.train_and_evaluate(cfg, str(tmp_path), progress=False)["rows"]
+  assert rows[0]["task"] == "uci_robot" and rows[0]["n_test"] == 22 * 4 + 307 * 4
+  assert rows[0]["AUROC"] > 0.7, rows[0]
