@@ -1,0 +1,99 @@
+"""ROS 2 bags -> one CSV episode of the project's layout (anofjax/data/csv_source.py). Optional extra:
+pip install -e ".[ros]" (the `rosbags` package; no ROS installation needed).
+
+python -m anofjax.data.rosbag_import --bag BAG_DIR --wrench-topic /ft_sensor/wrench \
+    --pose-topic /tool_pose [--label-spans 3.2:4.0,7.5:8.1] --out ROOT/test/run07.csv
+
+The wrench topic (geometry_msgs/msg/WrenchStamped) sets the time base: one row per wrench message, at
+its header stamp. The pose topic (geometry_msgs/msg/PoseStamped, e.g. the gripper relative to the
+object) is held from its latest message at or before each wrench stamp; wrench samples before the
+first pose are dropped. Columns: time (s from the first row), fx fy fz tx ty tz, px py pz, qx qy qz qw,
+label (1 inside any --label-spans interval, seconds from the first row). Use them with configs/csv.py:
+--config.data.columns.state="('px','py','pz')" --config.data.columns.quaternions="(('qx','qy','qz','qw'),)".
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import numpy as np
+
+COLUMNS = ("time", "fx", "fy", "fz", "tx", "ty", "tz", "px", "py", "pz", "qx", "qy", "qz", "qw", "label")
+
+
+def _stamp(msg) -> float:
+  return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def _messages(reader, typestore, topic: str, msgtype: str, bag: str):
+  conns = [c for c in reader.connections if c.topic == topic]
+  if not conns:
+    raise ValueError(f"{bag}: no topic {topic!r}; the bag has {sorted({c.topic for c in reader.connections})}")
+  if conns[0].msgtype != msgtype:
+    raise ValueError(f"{bag}: topic {topic!r} carries {conns[0].msgtype}, expected {msgtype}")
+  return [typestore.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+
+
+def read_bag(bag: str, wrench_topic: str, pose_topic: str) -> np.ndarray:
+  """[T, 14] rows: time, wrench (6), position (3), quaternion (4, x y z w), sorted by wrench stamp."""
+  from rosbags.rosbag2 import Reader
+  from rosbags.typesys import Stores, get_typestore
+
+  typestore = get_typestore(Stores.ROS2_HUMBLE)
+  with Reader(bag) as reader:
+    wrenches = _messages(reader, typestore, wrench_topic, "geometry_msgs/msg/WrenchStamped", bag)
+    poses = _messages(reader, typestore, pose_topic, "geometry_msgs/msg/PoseStamped", bag)
+  if not wrenches or not poses:
+    raise ValueError(f"{bag}: {len(wrenches)} wrench and {len(poses)} pose messages; both topics need data")
+  w = np.array([[_stamp(m), m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.x,
+                 m.wrench.torque.y, m.wrench.torque.z] for m in wrenches])
+  p = np.array([[_stamp(m), m.pose.position.x, m.pose.position.y, m.pose.position.z, m.pose.orientation.x,
+                 m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w] for m in poses])
+  w, p = w[np.argsort(w[:, 0], kind="stable")], p[np.argsort(p[:, 0], kind="stable")]
+  held = np.searchsorted(p[:, 0], w[:, 0], side="right") - 1  # latest pose at or before each wrench
+  keep = held >= 0
+  if not keep.any():
+    raise ValueError(f"{bag}: every wrench message precedes the first pose on {pose_topic!r}")
+  return np.column_stack([w[keep], p[held[keep], 1:]])
+
+
+def parse_spans(text: str) -> list[tuple[float, float]]:
+  spans = []
+  for part in filter(None, (text or "").split(",")):
+    a, _, b = part.partition(":")
+    try:
+      lo, hi = float(a), float(b)
+    except ValueError:
+      raise ValueError(f"--label-spans: {part!r} is not START:END in seconds") from None
+    if hi <= lo:
+      raise ValueError(f"--label-spans: {part!r} ends before it starts")
+    spans.append((lo, hi))
+  return spans
+
+
+def to_csv(rows: np.ndarray, spans, path: str) -> None:
+  t = rows[:, 0] - rows[0, 0]
+  label = np.zeros(len(t))
+  for lo, hi in spans:
+    label[(t >= lo) & (t < hi)] = 1
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  out = np.column_stack([t, rows[:, 1:], label])
+  np.savetxt(path, out, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+
+
+def main(argv=None) -> None:
+  ap = argparse.ArgumentParser(prog="python -m anofjax.data.rosbag_import", description=__doc__.split("\n\n")[0])
+  ap.add_argument("--bag", required=True, help="ROS 2 bag directory")
+  ap.add_argument("--wrench-topic", required=True)
+  ap.add_argument("--pose-topic", required=True)
+  ap.add_argument("--label-spans", default="", help="anomalous intervals, s from the first row: 3.2:4.0,7.5:8.1")
+  ap.add_argument("--out", required=True, help="CSV file, e.g. ROOT/test/run07.csv")
+  args = ap.parse_args(argv)
+  rows = read_bag(args.bag, args.wrench_topic, args.pose_topic)
+  to_csv(rows, parse_spans(args.label_spans), args.out)
+  print(f"{args.out}: {len(rows)} rows, {rows[-1, 0] - rows[0, 0]:.2f} s")
+
+
+if __name__ == "__main__":
+  main()
