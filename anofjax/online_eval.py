@@ -30,7 +30,7 @@ RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = "online.json"
 
 
-def make_episode_scorer(score_fn, batch: int = 256):
+def make_episode_scorer(score_fn):
   """scores(params, windows, key, steps) -> [B]: window b scored alone with fold_in(key, steps[b]), as
   `StreamingDetector` scores the window that ends at sample steps[b] of a single stream."""
 
@@ -88,7 +88,7 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
   spec = model.spec
   scorer_name = next(iter(model.scorers))
   fn = scoring.raw_score_fn(model.scorers[scorer_name], spec["length"], spec["dims"])
-  scorer = make_episode_scorer(fn, batch)
+  scorer = make_episode_scorer(fn)
   eps = loading.load_episodes(ml_collections.ConfigDict(meta["config"]["data"]), progress=progress)
   normal = np.flatnonzero(eps["calibration"].episode_kind == "normal")
   if len(normal) < runs:
