@@ -44,14 +44,17 @@ def _read(path: str) -> tuple[list[str], np.ndarray]:
   for i, r in enumerate(body):
     if len(r) != len(header):
       raise CSVFormatError(f"{path}: row {i + 2} has {len(r)} fields, the header has {len(header)}")
-  data = np.full((len(body), len(header)), np.nan)
+  try:  # one conversion for the whole file; the cell-by-cell search only runs to name a bad cell
+    return header, np.asarray(body, dtype=np.float64).reshape(len(body), len(header))
+  except ValueError:
+    pass
   for j, name in enumerate(header):
     for i, r in enumerate(body):
       try:
-        data[i, j] = float(r[j])
+        float(r[j])
       except ValueError:
         raise CSVFormatError(f"{path}: column '{name}', row {i + 2}: {r[j]!r} is not a number") from None
-  return header, data
+  raise AssertionError("unreachable: some cell failed to convert")
 
 
 def _columns(path: str, header: list[str], data: np.ndarray, names, role: str) -> np.ndarray:
