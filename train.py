@@ -3,6 +3,7 @@
 from absl import app, flags, logging
 from ml_collections import config_flags
 
+from anofjax import sharding
 from anofjax import train as train_lib
 
 FLAGS = flags.FLAGS
@@ -17,6 +18,7 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
   config = FLAGS.config
+  sharding.initialize_distributed(config.parallel)
   workdir = FLAGS.workdir or default_workdir(config)
   print(f"workdir: {workdir}", flush=True)
   train_lib.train_and_evaluate(config, workdir)

@@ -68,14 +68,22 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
 
 def restore_for_inference(workdir: str) -> dict:
   """{"model", "params", "meta", "step"} from the latest checkpoint: the Model rebuilt from its stored
-  spec, and its EMA params with the scaling constants as a plain numpy pytree."""
+  spec, and its EMA params (single-device arrays) with the scaling constants (numpy) as a plain pytree."""
   mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, "checkpoints")),
-                               item_names=("state", "meta"))
+                               item_handlers={"state": ocp.StandardCheckpointHandler(),
+                                              "meta": ocp.JsonCheckpointHandler()})
   step = mngr.latest_step()
   if step is None:
     raise FileNotFoundError(f"{workdir}: no checkpoint found under {workdir}/checkpoints; train first")
   meta = restore_meta(mngr, step)
-  state = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+  # Onto this process's default device, whatever mesh the run was trained on (8 devices, another host):
+  # inference then needs no mesh, and a jitted step sees the same placement on every call.
+  tree = mngr.item_metadata(step)["state"]
+  tree = getattr(tree, "tree", tree)
+  dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+  target = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev), tree,
+                        is_leaf=lambda x: hasattr(x, "shape") and hasattr(x, "dtype"))
+  state = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
   mngr.close()
   params = {"net": state["ema_params"], "scaler": scaling.from_json(meta["scaler"])}
   return dict(model=methods.from_spec(meta["spec"]), params=params, meta=meta, step=step)

@@ -16,7 +16,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import checkpoint, scoring
+from anofjax import checkpoint, scoring, sharding
 from anofjax import train as train_lib
 from anofjax.data import scaling
 from anofjax.methods.base import Model
@@ -31,29 +31,43 @@ class Detector(Protocol):
 
 
 class NeuralDetector:
-  """A trained `Model` with its (EMA) params and scaling constants."""
+  """A trained `Model` with its (EMA) params and scaling constants.
 
-  def __init__(self, model: Model, params: dict):
-    self.model, self.params = model, params
+  mesh: score each batch split over these devices (params replicated); None: the default device.
+  """
+
+  def __init__(self, model: Model, params: dict, mesh=None):
+    self.model, self.mesh = model, mesh
     self.name, self.scorers = model.name, tuple(model.scorers)
     spec = model.spec
-    self._fns = {k: jax.jit(scoring.raw_score_fn(fn, spec["length"], spec["dims"]))
-                 for k, fn in model.scorers.items()}
+    raw = {k: scoring.raw_score_fn(fn, spec["length"], spec["dims"]) for k, fn in model.scorers.items()}
+    if mesh is None:
+      self.params, self._fns = params, {k: jax.jit(fn) for k, fn in raw.items()}
+    else:
+      self.params = sharding.replicate(mesh, params)
+      self._fns = {k: sharding.jit_scorer(fn, mesh) for k, fn in raw.items()}
 
   def score(self, windows, scorer, key, batch_size=256):
+    if self.mesh is not None:
+      sharding.check_divisible(batch_size, self.mesh, "eval.batch_size")
     return scoring.score_batched(self._fns[scorer], self.params, windows, key, batch_size)
 
   @classmethod
   def fit(cls, config, workdir, splits, progress=True) -> "NeuralDetector":
     model, state, scaler = train_lib.train(config, workdir, splits, progress=progress)
-    return cls(model, {"net": state.ema_params, "scaler": scaler})
+    return cls(model, {"net": state.ema_params, "scaler": scaler}, _scoring_mesh(config))
 
   @classmethod
   def restore(cls, config, workdir) -> "NeuralDetector":
     """Latest checkpoint, checked against `config`; scorers use the config's (current) eval settings."""
     r = checkpoint.restore_for_inference(workdir)
     checkpoint.check_same_config(r["meta"]["config"], train_lib.defining_config(config), workdir)
-    return cls(train_lib.build_model(config, r["meta"]["spec"]["dims"]), r["params"])
+    return cls(train_lib.build_model(config, r["meta"]["spec"]["dims"]), r["params"], _scoring_mesh(config))
+
+
+def _scoring_mesh(config):
+  """Scoring is split over this process's devices (each host scores what it was given)."""
+  return sharding.make_mesh(min(config.parallel.devices, jax.local_device_count()), local=True)
 
 
 class IForestDetector:

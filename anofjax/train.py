@@ -19,7 +19,7 @@ import numpy as np
 import optax
 import tqdm
 
-from anofjax import checkpoint, methods
+from anofjax import checkpoint, methods, sharding
 from anofjax.data import scaling
 from anofjax.methods.base import Model
 
@@ -83,6 +83,8 @@ def defining_config(config: ml_collections.ConfigDict) -> dict:
 
 
 def _log(workdir: str, record: dict) -> None:
+  if jax.process_index():  # multi-host: one process writes
+    return
   with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
     f.write(json.dumps(record) + "\n")
 
@@ -103,7 +105,9 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   tx = make_optimizer(tc)
   key = jax.random.PRNGKey(tc.seed)
   scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond)
-  state = create_train_state(model, tx, jax.random.fold_in(key, 0x1A17))
+  mesh = sharding.make_mesh(config.parallel.devices)
+  sharding.check_divisible(tc.batch_size, mesh, "train.batch_size")
+  state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
   meta = dict(spec=model.spec, config=defining_config(config), scaler=scaling.to_json(scaler))
   os.makedirs(workdir, exist_ok=True)
   mngr = checkpoint.manager(workdir, tc.save_every)
@@ -112,14 +116,15 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
     checkpoint.check_same_config(checkpoint.restore_meta(mngr, latest)["config"], meta["config"], workdir)
     state = checkpoint.restore_state(mngr, latest, state)
   start = int(state.step)
-  step_fn = jax.jit(make_train_step(model, tx, tc.ema_decay, jax.random.fold_in(key, 0x5EED), scaler),
-                    donate_argnums=0)
+  # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
+  step_fn = sharding.jit_train_step(
+      make_train_step(model, tx, tc.ema_decay, jax.random.fold_in(key, 0x5EED), scaler), mesh)
   host = {k: getattr(train_w, k) for k in ("force", "state", "cond")}
   bar = tqdm.tqdm(range(start, tc.steps), initial=start, total=tc.steps, desc="train", disable=not progress)
   t0, losses = time.perf_counter(), []
   for step in bar:
     idx = batch_indices(tc.seed, step, len(train_w), tc.batch_size)
-    state, loss = step_fn(state, {k: v[idx] for k, v in host.items()})
+    state, loss = step_fn(state, sharding.shard_batch(mesh, {k: v[idx] for k, v in host.items()}))
     losses.append(loss)
     done = step + 1
     if done % tc.log_every == 0 or done == tc.steps:

@@ -71,6 +71,14 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.iterative_clip = 1.0  # clip each step's x0 prediction to the scaled range (0 = off)
   e.iterative_windows = 1000  # per split; the chain costs T / K = 10x the parallel score
   e.default_only = False  # score with the method's default (first) scorer only, not its alternatives
+
+  # Where it runs; not part of what is trained, so a run may resume on another device count.
+  c.parallel = p = ml_collections.ConfigDict()
+  p.devices = 0  # data-parallel over this many devices (0: all); batch sizes must be multiples of it
+  p.distributed = False  # multi-host: call jax.distributed.initialize() first
+  p.coordinator = ""  # "host:port" of process 0; empty: from the cluster environment (SLURM, MPI, ...)
+  p.num_processes = 0  # 0: from the cluster environment
+  p.process_id = -1  # -1: from the cluster environment
   return c
 
 
