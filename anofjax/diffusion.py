@@ -104,7 +104,8 @@ def eps_loss(spec: Spec, net_params, sched: schedule_lib.Schedule, x0, context, 
   return jnp.mean((predict_eps(spec, net_params, x_t, context, t, cond) - eps) ** 2)
 
 
-def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, *, target: str):
+def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, *, target: str,
+                   compute_dtype=jnp.float32):
   """||f_{t-1} - D1(f_t)||_2 for ONE window at ONE timestep.
 
   x0 [L, Dx], context [L, Dctx], cond [Dg], t scalar int, eps and z [L, Dx] standard normal.
@@ -113,10 +114,13 @@ def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, 
   Since f_t = sqrt(ab) f_0 + sqrt(1 - ab) eps, posterior_mean - D1(f_t) = w_t (eps_theta - eps)
   exactly (schedule.eps_weight; tested). The difference is formed in that form because subtracting
   the two means in float32 cancels most digits at small t, where both are ~f_0.
+  compute_dtype: the network's input dtype (net_params cast by the caller); the error is float32.
   """
   tb = t[None]
   x_t = schedule_lib.q_sample(sched, x0[None], tb, eps[None])
-  eps_hat = predict_eps(spec, net_params, x_t, context[None], tb, cond[None])[0]
+  cast = lambda a: a.astype(compute_dtype)
+  eps_hat = predict_eps(spec, net_params, cast(x_t), cast(context[None]), tb, cast(cond[None]))[0]
+  eps_hat = eps_hat.astype(jnp.float32)
   diff = schedule_lib.eps_weight(sched, t) * (eps_hat - eps)
   if target == "sample":
     diff = diff + jnp.sqrt(sched.post_var[t]) * z

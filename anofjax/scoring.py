@@ -46,20 +46,63 @@ def raw_score_fn(scaled_score_fn, length: int, dims: dict):
   return score_fn
 
 
+# Windows per network call inside the parallel scorer (x K rows each): on the project's CPU as fast
+# as or faster than one call for all windows at every batch size measured (bench/NOTES.md).
+DEFAULT_CHUNK = 32
+DTYPES = ("float32", "bfloat16")
+
+
+def draw_noise(key, shape, k: int, dtype=jnp.float32):
+  """(eps, z), each [K, N, L, Dx] standard normal, for windows of `shape` [N, L, Dx].
+
+  Drawn window-major ([N, K, L, Dx], then transposed): with JAX's partitionable threefry the draws of
+  window i then depend only on (key, i), so padding a batch, bucketing it or splitting it over
+  devices leaves every real window's score unchanged.
+  """
+  k_eps, k_z = jax.random.split(key)
+  full = (shape[0], k) + tuple(shape[1:])
+  return tuple(jnp.moveaxis(jax.random.normal(kk, full, dtype), 1, 0) for kk in (k_eps, k_z))
+
+
 def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timesteps=PAPER_TIMESTEPS,
-                    target: str = "posterior_mean"):
-  """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 for scaled windows: [N]."""
+                    target: str = "posterior_mean", chunk: int = DEFAULT_CHUNK, dtype: str = "float32"):
+  """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 for scaled windows: [N].
+
+  chunk: run the network on at most this many windows (x K) at a time, in a loop inside the jitted
+    function (0: all N at once). The noise is drawn for all N first, so scores do not depend on it.
+  dtype: "bfloat16" runs the network in bfloat16 (params and inputs cast; the error and the norm in
+    float32); faster where the hardware has bfloat16 units, error measured in bench/NOTES.md.
+  """
+  if dtype not in DTYPES:
+    raise ValueError(f"scoring dtype must be one of {DTYPES}, got {dtype!r}")
   sched = spec.schedule()
   ts = jnp.asarray(timesteps, jnp.int32)
   x0, ctx, c = diffusion.roles(spec, batch)
-  k_eps, k_z = jax.random.split(key)
-  shape = (ts.shape[0],) + x0.shape  # [K, N, L, Dx]
-  eps = jax.random.normal(k_eps, shape, x0.dtype)
-  z = jax.random.normal(k_z, shape, x0.dtype)
-  err = functools.partial(diffusion.one_step_error, spec, net_params, sched, target=target)
+  eps, z = draw_noise(key, x0.shape, ts.shape[0], x0.dtype)
+  if dtype == "bfloat16":
+    net_params = jax.tree.map(lambda p: p.astype(jnp.bfloat16), net_params)
+  err = functools.partial(diffusion.one_step_error, spec, net_params, sched, target=target,
+                          compute_dtype=jnp.dtype(dtype))
   over_windows = jax.vmap(err, in_axes=(0, 0, 0, None, 0, 0))
-  over_k = jax.vmap(over_windows, in_axes=(None, None, None, 0, 0, 0))
-  return jnp.mean(over_k(x0, ctx, c, ts, eps, z), axis=0)
+  over_k = jax.vmap(over_windows, in_axes=(None, None, None, 0, 0, 0))  # -> [K, n]
+
+  def block(args):
+    x0, ctx, c, eps, z = args
+    return jnp.mean(over_k(x0, ctx, c, ts, eps, z), axis=0)
+
+  n = x0.shape[0]
+  if chunk <= 0 or n <= chunk:
+    return block((x0, ctx, c, eps, z))
+  pad = -n % chunk
+
+  def split(a, axis):  # [.., N, ..] -> [N / chunk, .., chunk, ..], padded with copies of the last window
+    if pad:
+      a = jnp.concatenate([a, jnp.repeat(jax.lax.slice_in_dim(a, n - 1, n, axis=axis), pad, axis)], axis)
+    a = a.reshape(a.shape[:axis] + ((n + pad) // chunk, chunk) + a.shape[axis + 1:])  # no -1: cond may be [N, 0]
+    return jnp.moveaxis(a, axis, 0)
+
+  parts = (split(x0, 0), split(ctx, 0), split(c, 0), split(eps, 1), split(z, 1))
+  return jax.lax.map(block, parts).reshape(-1)[:n]
 
 
 def iterative_scores(spec: diffusion.Spec, net_params, batch: dict, key, start: int | None = None,
@@ -83,10 +126,12 @@ def _dims(spec: diffusion.Spec) -> dict:
   return {"force": spec.force_dim, "state": spec.state_dim, "cond": spec.cond_dim}
 
 
-def make_parallel_score_fn(spec: diffusion.Spec, timesteps=PAPER_TIMESTEPS, target: str = "posterior_mean"):
+def make_parallel_score_fn(spec: diffusion.Spec, timesteps=PAPER_TIMESTEPS, target: str = "posterior_mean",
+                           chunk: int = DEFAULT_CHUNK, dtype: str = "float32"):
   """The parallel one-step scorer of AnoF-Diff on raw windows: score_fn(params, windows, key) -> [N]."""
   check_timesteps(spec, timesteps)
-  fn = functools.partial(parallel_scores, spec, timesteps=tuple(timesteps), target=target)
+  fn = functools.partial(parallel_scores, spec, timesteps=tuple(timesteps), target=target, chunk=chunk,
+                         dtype=dtype)
   return raw_score_fn(fn, spec.length, _dims(spec))
 
 
@@ -114,6 +159,29 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
   if not np.all(np.isfinite(out)):
     raise FloatingPointError("non-finite anomaly scores: the inputs or the checkpoint hold NaN/inf")
   return out
+
+
+def bucketed(score_fn, buckets=(1, 8, 32, 128, 256)):
+  """`score_fn` jitted so that it compiles once per bucket instead of once per batch size N.
+
+  Each call pads N up to the smallest bucket >= N with copies of the last window and drops their
+  scores; the real windows' scores are those of the unpadded call (see draw_noise). N above the
+  largest bucket is an error: score_batched splits long sets. `.jitted` is the compiled function.
+  """
+  jitted, buckets = jax.jit(score_fn), tuple(sorted(buckets))
+
+  def fn(params, windows, key):
+    n = len(windows["force"])
+    size = next((b for b in buckets if b >= n), None)
+    if size is None:
+      raise ValueError(f"{n} windows exceed the largest bucket ({buckets[-1]}); use scoring.score_batched")
+    if size > n:
+      xp = np if all(isinstance(v, np.ndarray) for v in windows.values()) else jnp
+      windows = {k: xp.concatenate([v, xp.repeat(v[-1:], size - n, 0)]) for k, v in windows.items()}
+    return jitted(params, windows, key)[:n]
+
+  fn.jitted = jitted
+  return fn
 
 
 def load_scorer(workdir: str, scorer: str | None = None):

@@ -44,6 +44,44 @@ def timestep_embedding(t: jnp.ndarray, dim: int) -> jnp.ndarray:
   return jnp.concatenate([jnp.sin(args), jnp.cos(args)], axis=-1)
 
 
+class GroupNorm(nn.Module):
+  """Group normalisation (Wu & He, 2018) over [B, ..., C]: the same function, parameters ("scale",
+  "bias") and epsilon as flax's `nn.GroupNorm` with its default fast variance, computed differently.
+
+  Why not nn.GroupNorm: its statistics reduce over (L, channels of a group) of a reshaped array; on
+  a CPU, GroupNorm was ~40% of the scorer's time. Here the sums run over L only (contiguous in C), the
+  group sums are on tiny [B, C] arrays, and the result is one per-channel scale and shift that XLA
+  fuses with what follows (Mish, FiLM): the scorer 11-13% faster (bench/NOTES.md), same checkpoints.
+  """
+
+  num_groups: int
+  epsilon: float = 1e-6
+
+  @nn.compact
+  def __call__(self, x):
+    c, g = x.shape[-1], self.num_groups
+    if c % g:
+      raise ValueError(f"GroupNorm: {g} groups do not divide {c} channels")
+    scale = self.param("scale", nn.initializers.ones, (c,), jnp.float32)
+    bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32)
+    axes = tuple(range(1, x.ndim - 1))
+    xf = x.astype(jnp.float32)  # statistics in float32 whatever the compute dtype
+    count = c // g
+    for a in axes:
+      count *= x.shape[a]
+
+    def per_group(v):  # [B, C] channel sums -> [B, C] means of each channel's group
+      v = v.reshape(v.shape[:-1] + (g, c // g)).sum(-1) / count
+      return jnp.repeat(v, c // g, axis=-1)
+
+    mean = per_group(jnp.sum(xf, axis=axes))
+    var = jnp.maximum(0.0, per_group(jnp.sum(xf * xf, axis=axes)) - mean * mean)
+    mul = jax.lax.rsqrt(var + self.epsilon) * scale
+    bshape = (x.shape[0],) + (1,) * len(axes) + (c,)
+    y = (xf - mean.reshape(bshape)) * mul.reshape(bshape) + bias
+    return y.astype(x.dtype)
+
+
 class ConvBlock(nn.Module):
   features: int
   kernel_size: int
@@ -52,7 +90,7 @@ class ConvBlock(nn.Module):
   @nn.compact
   def __call__(self, x):
     x = nn.Conv(self.features, (self.kernel_size,), padding="SAME")(x)
-    x = nn.GroupNorm(num_groups=min(self.groups, self.features))(x)
+    x = GroupNorm(num_groups=min(self.groups, self.features))(x)
     return mish(x)
 
 
@@ -90,7 +128,7 @@ class UNet1D(nn.Module):
       [B, L, Dx] predicted noise.
     """
     c = self.config
-    temb = timestep_embedding(t, c.time_embed_dim)
+    temb = timestep_embedding(t, c.time_embed_dim).astype(x_t.dtype)  # run in the input dtype (bfloat16 option)
     temb = nn.Dense(4 * c.time_embed_dim)(temb)
     temb = nn.Dense(c.time_embed_dim)(mish(temb))
     g = jnp.concatenate([temb, cond.astype(temb.dtype)], axis=-1)

@@ -33,12 +33,12 @@ def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
   sched = spec.schedule()
   x0, ctx, c = diffusion.roles(spec, scaling.apply_windows(params["scaler"], w))
   k_eps, _ = jax.random.split(key)
-  eps = jax.random.normal(k_eps, (len(ts),) + x0.shape)
+  eps = jax.random.normal(k_eps, (len(x0), len(ts)) + x0.shape[1:])  # window-major, see draw_noise
   want = np.zeros(len(x0))
   for i in range(len(x0)):
     for k, t in enumerate(ts):
       tb = jnp.array([t])
-      x_t = schedule.q_sample(sched, x0[i:i + 1], tb, eps[k, i:i + 1])
+      x_t = schedule.q_sample(sched, x0[i:i + 1], tb, eps[i:i + 1, k])
       eps_hat = diffusion.predict_eps(spec, params["net"], x_t, ctx[i:i + 1], tb, c[i:i + 1])
       # Algorithm 1 literally, in float64: f_{t-1} (posterior mean) minus D1(f_t).
       s64 = {f: np.asarray(getattr(sched, f), np.float64) for f in ("betas", "alphas", "alpha_bars")}
@@ -81,6 +81,43 @@ def test_score_batched_pads_and_matches_unbatched_chunks():
   first = np.asarray(fn(params, {k: v[:4] for k, v in w.items()}, jax.random.fold_in(key, 0)))
   np.testing.assert_allclose(got[:4], first, rtol=1e-6)
   assert got.shape == (5,) and fn._cache_size() == 1  # the padded last chunk did not recompile
+
+
+def test_a_windows_score_does_not_depend_on_the_windows_after_it():
+  """Window-major noise: padding, bucketing and device splits keep each real window's score."""
+  spec, params, w = _setup(n=7)
+  fn = scoring.make_parallel_score_fn(spec, (1, 20))
+  key = jax.random.PRNGKey(5)
+  full = np.asarray(jax.jit(fn)(params, w, key))
+  b = scoring.bucketed(fn, (4, 8))
+  before = b.jitted._cache_size()  # jit caches are shared per function: `full` compiled N = 7
+  for n in (1, 3, 4, 5, 7):
+    np.testing.assert_allclose(b(params, {k: v[:n] for k, v in w.items()}, key), full[:n], rtol=1e-5, atol=1e-6)
+  assert b.jitted._cache_size() - before == 2  # two buckets, five batch sizes
+  with pytest.raises(ValueError, match="exceed the largest bucket"):
+    b(params, {k: np.concatenate([v, v]) for k, v in w.items()}, key)
+
+
+@pytest.mark.parametrize("chunk,diffuse", [(3, "force"), (2, "all")])  # 7 windows: padded last chunks
+def test_chunked_network_calls_give_the_scores_of_one_call(chunk, diffuse):
+  spec, params, w = _setup(diffuse, n=7)  # "all": no context, no condition ([N, L, 0], [N, 0])
+  key = jax.random.PRNGKey(2)
+  one = jax.jit(scoring.make_parallel_score_fn(spec, chunk=0))(params, w, key)
+  got = jax.jit(scoring.make_parallel_score_fn(spec, chunk=chunk))(params, w, key)
+  np.testing.assert_allclose(got, one, rtol=1e-5, atol=1e-6)
+
+
+def test_bfloat16_scores_stay_close_to_float32_and_rank_alike():
+  spec, params, w = _setup(n=32)
+  key = jax.random.PRNGKey(2)
+  f32 = np.asarray(jax.jit(scoring.make_parallel_score_fn(spec))(params, w, key))
+  bf16 = np.asarray(jax.jit(scoring.make_parallel_score_fn(spec, dtype="bfloat16"))(params, w, key))
+  assert bf16.dtype == np.float32
+  rel = np.abs(bf16 - f32) / np.abs(f32)
+  assert rel.max() < 0.05 and 1e-5 < rel.mean()  # close, but really computed in bfloat16
+  assert np.corrcoef(np.argsort(np.argsort(f32)), np.argsort(np.argsort(bf16)))[0, 1] > 0.9
+  with pytest.raises(ValueError, match="dtype must be one of"):
+    scoring.make_parallel_score_fn(spec, dtype="float16")(params, w, key)
 
 
 def test_bad_windows_get_a_clear_error():

@@ -1,4 +1,4 @@
-"""U-Net shapes, its sensitivity to t and cond, and the single-exp Mish."""
+"""U-Net shapes, its sensitivity to t and cond, the single-exp Mish and the fused GroupNorm."""
 
 import jax
 import jax.numpy as jnp
@@ -60,3 +60,18 @@ def test_single_exp_mish_equals_the_textbook_form():
   g = jax.grad(lambda v: unet.mish(v).sum())(x)
   gref = jax.grad(lambda v: (v * jnp.tanh(jax.nn.softplus(v))).sum())(x)
   np.testing.assert_allclose(g, gref, atol=1e-4)
+
+
+@pytest.mark.parametrize("groups", [1, 4, 8, 32])
+def test_group_norm_equals_flax_group_norm_with_the_same_params(groups):
+  import flax.linen as nn
+
+  x = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 32)) * 3.0 + 1.5  # offset: a non-zero group mean
+  ref = nn.GroupNorm(num_groups=groups)
+  p = ref.init(jax.random.PRNGKey(1), x)
+  p = jax.tree.map(lambda a: a + jax.random.normal(jax.random.PRNGKey(2), a.shape), p)
+  mine = unet.GroupNorm(groups)
+  assert jax.tree.map(jnp.shape, mine.init(jax.random.PRNGKey(1), x)) == jax.tree.map(jnp.shape, p)
+  np.testing.assert_allclose(mine.apply(p, x), ref.apply(p, x), atol=1e-5)
+  with pytest.raises(ValueError, match="5 groups do not divide 32 channels"):
+    unet.GroupNorm(5).init(jax.random.PRNGKey(1), x)

@@ -14,7 +14,8 @@ from anofjax.methods.base import Model
 NAME = "AnoF-Diff"
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
                 num_steps=100, beta_schedule="cosine", timesteps=scoring.PAPER_TIMESTEPS,
-                target="posterior_mean", iterative_start=100, iterative_clip=1.0)
+                target="posterior_mean", iterative_start=100, iterative_clip=1.0,
+                score_chunk=scoring.DEFAULT_CHUNK, score_dtype="float32")
 SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
 
 
@@ -23,7 +24,7 @@ def hp_from_config(config) -> dict:
   return dict(diffuse=m.diffuse, down_dims=tuple(m.down_dims), kernel_size=m.kernel_size, groups=m.groups,
               time_embed_dim=m.time_embed_dim, num_steps=d.num_steps, beta_schedule=d.beta_schedule,
               timesteps=tuple(e.timesteps), target=e.target, iterative_start=e.iterative_start,
-              iterative_clip=e.iterative_clip)
+              iterative_clip=e.iterative_clip, score_chunk=e.score_chunk, score_dtype=e.score_dtype)
 
 
 def make_spec(hp: dict, dims: dict, length: int) -> diffusion.Spec:
@@ -44,7 +45,7 @@ def build(hp: dict, dims: dict, length: int) -> Model:
 
   scorers = {
       "parallel": functools.partial(scoring.parallel_scores, spec, timesteps=tuple(hp["timesteps"]),
-                                    target=hp["target"]),
+                                    target=hp["target"], chunk=hp["score_chunk"], dtype=hp["score_dtype"]),
       "iterative": functools.partial(scoring.iterative_scores, spec, start=hp["iterative_start"],
                                      clip=hp["iterative_clip"]),
   }
