@@ -170,6 +170,8 @@ def main(argv=None) -> int:
   ap.add_argument("--no-progress", action="store_true")
   ap.add_argument("--finished-only", action="store_true",
                   help="train nothing: tabulate the runs that have finished (each cell says its seed count)")
+  ap.add_argument("--no-speed", action="store_true", help="skip the speed table (it restores the first "
+                  "task's runs with the --set overrides, which must then be the ones they were trained with)")
   args = ap.parse_args(argv)
   os.makedirs(args.out, exist_ok=True)
   results = []
@@ -183,6 +185,8 @@ def main(argv=None) -> int:
   with open(os.path.join(args.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)
   print(write_tables(aggregate(results), args.tasks, args.out))
+  if args.no_speed:
+    return 0
   speed = speed_table(args.tasks[0], args.workdir, args.variant, args.set)
   with open(os.path.join(args.out, "speed.json"), "w") as f:
     json.dump(speed, f, indent=1)

@@ -14,7 +14,7 @@ VARIANTS = ("smoke", "ablation", "paper", "online")
 
 # The real datasets shipped in anofjax/datasets (anofjax/data/real.py): window length and how many
 # windows of each split (0 = every window: these sets are small, sampling would repeat windows).
-REAL = {"uci_robot": dict(window=12), "ipa_unscrewing": dict(window=64)}
+REAL = {"uci_robot": dict(window=8), "ipa_unscrewing": dict(window=64)}
 
 
 def get_base_config(task: str) -> ml_collections.ConfigDict:

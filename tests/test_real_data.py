@@ -58,6 +58,7 @@ def test_smoke_run_on_uci_separates_failures(tmp_path):
 
   cfg = uci_config.get_config("smoke")
   cfg.eval.iterative = False
+  cfg.train.steps = 600  # the tiny network at L = 8 needs a little longer than the smoke default
   rows = train_lib.train_and_evaluate(cfg, str(tmp_path), progress=False)["rows"]
-  assert rows[0]["task"] == "uci_robot" and rows[0]["n_test"] == 22 * 4 + 307 * 4
+  assert rows[0]["task"] == "uci_robot" and rows[0]["n_test"] == (22 + 307) * (15 - 8 + 1)  # every window
   assert rows[0]["AUROC"] > 0.7, rows[0]
