@@ -69,7 +69,8 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
   """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 for scaled windows: [N].
 
   chunk: run the network on at most this many windows (x K) at a time, in a loop inside the jitted
-    function (0: all N at once). The noise is drawn for all N first, so scores do not depend on it.
+    function over equal chunks (0: all N at once). The noise is drawn for all N first, so scores do
+    not depend on it.
   dtype: "bfloat16" runs the network in bfloat16 (params and inputs cast; the error and the norm in
     float32); faster where the hardware has bfloat16 units, error measured in bench/NOTES.md.
   """
@@ -93,6 +94,9 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
   n = x0.shape[0]
   if chunk <= 0 or n <= chunk:
     return block((x0, ctx, c, eps, z))
+  # As many chunks as `chunk` asks for, of equal size: at most one padded window per chunk (40
+  # windows in 2 x 20, not in 2 x 32 with 24 wasted).
+  chunk = -(-n // -(-n // chunk))
   pad = -n % chunk
 
   def split(a, axis):  # [.., N, ..] -> [N / chunk, .., chunk, ..], padded with copies of the last window

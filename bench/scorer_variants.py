@@ -35,18 +35,21 @@ class FlaxGroupNorm(nn.GroupNorm):
 FlaxGroupNorm.__name__ = "GroupNorm"
 
 
-def build(variant: str, spec):
-  """A jitted scorer for `variant`; the module swaps are undone before returning (tracing is lazy, so
-  the function is traced here, inside the swap)."""
+def compile_variant(variant: str, spec, params, windows, key):
+  """The scorer of `variant`, compiled for these arguments. Tracing happens inside the module swap,
+  which is undone before returning (the compiled function keeps what it traced)."""
   i = VARIANTS.index(variant)
   saved = unet.mish, unet.GroupNorm
-  if i < 1:
-    unet.mish = lambda x: x * jnp.tanh(jax.nn.softplus(x))
-  if i < 2:
-    unet.GroupNorm = FlaxGroupNorm
-  fn = scoring.make_parallel_score_fn(spec, chunk=scoring.DEFAULT_CHUNK if i >= 3 else 0,
-                                      dtype="bfloat16" if i >= 4 else "float32")
-  return fn, saved
+  try:
+    if i < 1:
+      unet.mish = lambda x: x * jnp.tanh(jax.nn.softplus(x))
+    if i < 2:
+      unet.GroupNorm = FlaxGroupNorm
+    fn = scoring.make_parallel_score_fn(spec, chunk=scoring.DEFAULT_CHUNK if i >= 3 else 0,
+                                        dtype="bfloat16" if i >= 4 else "float32")
+    return jax.jit(fn).lower(params, windows, key).compile()
+  finally:
+    unet.mish, unet.GroupNorm = saved
 
 
 def main() -> None:
@@ -61,13 +64,7 @@ def main() -> None:
   out = dict(machine=_util.machine(), size=args.size, rows=[])
   for b in args.batches:
     w = _util.windows(b)
-    compiled, ref = {}, None
-    for v in VARIANTS:
-      fn, saved = build(v, spec)
-      try:
-        compiled[v] = jax.jit(fn).lower(params, w, key).compile()
-      finally:
-        unet.mish, unet.GroupNorm = saved
+    compiled = {v: compile_variant(v, spec, params, w, key) for v in VARIANTS}
     ref = np.asarray(compiled["plain"](params, w, key))
     times = {v: [] for v in VARIANTS}
     for _ in range(args.rounds):

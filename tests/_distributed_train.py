@@ -13,7 +13,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(pid: int, nproc: int, port: int, workdir: str) -> None:
-  from anofjax import sharding  # noqa: I001  (nothing may touch a device before initialize)
+  from anofjax import sharding  # only this before initialize: nothing may touch a device first
   from configs import socket as socket_config
   from test_train import _tiny
 
