@@ -18,7 +18,8 @@ def get_config(arg: str = ""):
   d = c.data
   d.source = "csv"
   d.root = ""
-  d.rate_hz = 100.0  # used when columns.time is empty
+  d.rate_hz = 100.0  # used when columns.time is empty; otherwise the rate is measured from the time column
+  d.rate_tolerance = 0.05  # files whose measured rates differ by more than this (relative) are refused
   d.n_train = d.n_calibration = d.n_test = 0
   d.columns = ml_collections.ConfigDict(dict(
       force=("fx", "fy", "fz", "tx", "ty", "tz"), state=(), quaternions=(), cond=(), label="label", time="time"))

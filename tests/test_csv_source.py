@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from anofjax.data import csv_source, rotations
+from anofjax.data import csv_source
 from configs import csv as csv_config
 
 HEADER = ["time", "fx", "fy", "fz", "tx", "ty", "tz", "px", "qx", "qy", "qz", "qw", "label"]
@@ -62,7 +62,11 @@ def test_layout_loads_roles_quaternions_and_labels(tmp_path):
   assert test.label[test.episode_starts[3] + 40] == 1 and test.label[:80].sum() == 0
   assert test.meta["episodes"][0]["file"] == "ep00.csv"
   raw = np.loadtxt(f"{root}/test/ep00.csv", delimiter=",", skiprows=1)
-  np.testing.assert_allclose(test.state[:80, 1:], rotations.quat_to_6d(raw[:, 8:12]), atol=1e-6)
+  # (qx, qy, qz, qw) = (0, 0, sin(a/2), cos(a/2)): a turn by a about z, whose 6D is known in closed form
+  a = 2 * np.arctan2(raw[:, 10], raw[:, 11])
+  c, s = np.cos(a), np.sin(a)
+  np.testing.assert_allclose(test.state[:80, 1:], np.stack([c, s, 0 * a, -s, c, 0 * a], 1), atol=1e-6)
+  assert {e.meta["rate_hz"] for e in eps.values()} == {100.0}  # from the time column (0.01 s steps)
   np.testing.assert_allclose(test.force[:80], raw[:, 1:7], atol=1e-5)
   # n = 0 (the csv config's default): every window once, no sampling with replacement
   from anofjax.data import windows

@@ -1,25 +1,34 @@
 """Users' recordings as CSV files: ROOT/{train,calibration,test}/*.csv, one episode per file.
 
-Every file has a header row. The config's `data.columns` section names the roles:
+Files are comma-separated UTF-8 text (a leading byte-order mark is accepted) with a header row; the
+extension is matched case-insensitively (ep01.CSV is an episode), and anything else in a split folder
+(notes.txt, hidden files, folders) is ignored and listed when the splits are loaded. The config's
+`data.columns` section names the roles:
 
   force        the measured channels that are noised and denoised (e.g. fx, fy, fz, tx, ty, tz)
   state        channels the force is conditioned on, per step (e.g. gripper position relative to the object)
-  quaternions  groups of four state columns "x,y,z,w" (scalar last), each turned into the 6D rotation
-               representation and appended to the state
+  quaternions  groups of four state columns "x,y,z,w" (scalar last, the ROS order), each turned into the
+               6D rotation representation and appended to the state
   cond         task variables, per step (a window's condition is its last step's)
   label        per-step anomaly label column (0/1); required in test files, and a train or calibration
                file that labels any step is refused (they must be normal)
-  time         optional time column in seconds: must increase; without it `data.rate_hz` is used
+  time         optional time column in seconds: must increase, and sets the sampling rate (1 / median
+               step, per file); files whose rates differ by more than `data.rate_tolerance` (relative)
+               are refused. Without it (`columns.time` empty) `data.rate_hz` is used
 
+Only the columns the config names are read; other columns (a text note, unused channels) are ignored.
 Files are read in name order. Anything that would become a NaN score or a silent wrong result is an
-error naming the file, the column and, where it applies, the row: a missing column, a non-numeric or
-non-finite value, time that does not increase, an episode shorter than the window.
+error naming the file, the column and, where it applies, the row (the line of the file): a missing or
+duplicated column, a ';'- or tab-separated file, a file that is not UTF-8, a non-numeric or non-finite
+value or one beyond the float32 range, time that does not increase, files at different sampling
+rates, an episode shorter than the window.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
-import glob
+import io
 import os
 
 import numpy as np
@@ -28,82 +37,129 @@ from anofjax.data import episodes as episodes_lib
 from anofjax.data import rotations
 
 SPLITS = ("train", "calibration", "test")
+F32_MAX = float(np.finfo(np.float32).max)
 
 
 class CSVFormatError(episodes_lib.EpisodeFormatError):
   """A CSV recording does not follow the layout; the message names file, column and fix."""
 
 
-def _read(path: str) -> tuple[list[str], np.ndarray]:
-  with open(path, newline="") as f:
-    rows = list(csv.reader(f))
+def _decode(path: str) -> str:
+  with open(path, "rb") as f:
+    raw = f.read()
+  bom = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
+  try:
+    return raw[bom:].decode("utf-8")
+  except UnicodeDecodeError as e:
+    pos = bom + e.start
+    line = raw.count(b"\n", 0, pos) + 1
+    raise CSVFormatError(f"{path}: byte {pos} (line {line}) is 0x{raw[pos]:02x}, which is not UTF-8; the file is "
+                         "probably Latin-1 or Windows-1252: save it as UTF-8") from None
+
+
+def _read(path: str) -> tuple[list[str], list[list[str]], list[int]]:
+  """(header, body rows of strings, each body row's line in the file): text only, nothing converted."""
+  reader = csv.reader(io.StringIO(_decode(path), newline=""))
+  rows, lines = [], []
+  for r in reader:
+    rows.append(r)
+    lines.append(reader.line_num)
   if not rows:
     raise CSVFormatError(f"{path}: empty file; expected a header row and one row per sample")
   header = [h.strip() for h in rows[0]]
-  body = [r for r in rows[1:] if any(c.strip() for c in r)]
-  for i, r in enumerate(body):
+  if len(header) == 1:
+    sep = next((s for s in (";", "\t") if s in header[0]), None)
+    if sep:
+      raise CSVFormatError(f"{path}: the header is one field {rows[0][0]!r}: the file looks "
+                           f"{'tab' if sep == chr(9) else repr(sep)}-separated and the layout expects commas; "
+                           "save it as comma-separated CSV (with '.' as the decimal point)")
+  body = [(n, r) for n, r in zip(lines[1:], rows[1:]) if any(c.strip() for c in r)]
+  for n, r in body:
     if len(r) != len(header):
-      raise CSVFormatError(f"{path}: row {i + 2} has {len(r)} fields, the header has {len(header)}")
-  try:  # one conversion for the whole file; the cell-by-cell search only runs to name a bad cell
-    return header, np.asarray(body, dtype=np.float64).reshape(len(body), len(header))
+      raise CSVFormatError(f"{path}: row {n} has {len(r)} fields, the header has {len(header)}")
+  return header, [r for _, r in body], [n for n, _ in body]
+
+
+def _number_or_none(cell: str) -> float | None:
+  try:
+    return float(cell)
   except ValueError:
-    pass
-  for j, name in enumerate(header):
-    for i, r in enumerate(body):
-      try:
-        float(r[j])
-      except ValueError:
-        raise CSVFormatError(f"{path}: column '{name}', row {i + 2}: {r[j]!r} is not a number") from None
-  raise AssertionError("unreachable: some cell failed to convert")
+    return None
 
 
-def _columns(path: str, header: list[str], data: np.ndarray, names, role: str) -> np.ndarray:
-  missing = [n for n in names if n not in header]
-  if missing:
-    raise CSVFormatError(f"{path}: no column {missing[0]!r} ({role}); the file has {header}. Fix the file "
-                         f"or config.data.columns.{role}")
-  out = data[:, [header.index(n) for n in names]] if names else np.zeros((len(data), 0))
+def _columns(path: str, table: tuple, names, role: str) -> np.ndarray:
+  """[T, len(names)] float64: the named columns, converted one column at a time."""
+  header, body, lines = table
+  for n in names:
+    if n not in header:
+      raise CSVFormatError(f"{path}: no column {n!r} ({role}); the file has {header}. Fix the file "
+                           f"or config.data.columns.{role}")
+    at = [j + 1 for j, h in enumerate(header) if h == n]
+    if len(at) > 1:
+      raise CSVFormatError(f"{path}: {len(at)} columns named {n!r} (columns {', '.join(map(str, at[:-1]))} and "
+                           f"{at[-1]}), used as {role}; rename or drop all but one")
+  out = np.zeros((len(body), len(names)))
+  for k, n in enumerate(names):
+    cells = [r[header.index(n)] for r in body]
+    try:  # one conversion per column; the cell-by-cell search only runs to name a bad cell
+      out[:, k] = np.asarray(cells, dtype=np.float64)
+    except ValueError:
+      i = next(i for i, c in enumerate(cells) if _number_or_none(c) is None)
+      raise CSVFormatError(f"{path}: column '{n}', row {lines[i]}: {cells[i]!r} is not a number; repair the "
+                           "cell, or leave the column out of config.data.columns") from None
   bad = ~np.isfinite(out)
   if bad.any():
     i, j = np.argwhere(bad)[0]
-    raise CSVFormatError(f"{path}: column '{names[j]}' ({role}), row {i + 2}: value {out[i, j]} is not finite; "
+    raise CSVFormatError(f"{path}: column '{names[j]}' ({role}), row {lines[i]}: value {out[i, j]} is not finite; "
                          "drop or repair the sample before training")
+  # Stored as float32, a larger value becomes inf and surfaces later as a NaN score without a file or row.
+  big = np.abs(out) > F32_MAX if role != "time" else np.zeros_like(bad)
+  if big.any():
+    i, j = np.argwhere(big)[0]
+    raise CSVFormatError(f"{path}: column '{names[j]}' ({role}), row {lines[i]}: {out[i, j]:g} is beyond the "
+                         f"float32 range (|x| <= {F32_MAX:.4g}) the data are stored in; repair the sample or "
+                         "rescale the column (other units)")
   return out
 
 
 def read_episode(path: str, columns, split: str, length: int) -> dict:
-  """One CSV file -> the episode dict that `episodes.concatenate` takes."""
-  header, data = _read(path)
-  force = _columns(path, header, data, list(columns.force), "force")
+  """One CSV file -> the episode dict that `episodes.concatenate` takes, with `rate_hz` (None without time)."""
+  table = _read(path)
+  header, _, lines = table
+  force = _columns(path, table, list(columns.force), "force")
   if force.shape[1] == 0:
     raise CSVFormatError(f"{path}: config.data.columns.force names no column; the force channels are required")
-  state = [_columns(path, header, data, list(columns.state), "state")]
-  for group in columns.quaternions:
-    q = _columns(path, header, data, list(group), "quaternions")
-    if len(group) != 4:
-      raise CSVFormatError(f"{path}: quaternion group {list(group)} must name 4 columns (x, y, z, w)")
-    norm = np.linalg.norm(q, axis=1)
-    if (norm < 1e-6).any():
-      i = int(np.flatnonzero(norm < 1e-6)[0])
-      raise CSVFormatError(f"{path}: quaternion {list(group)}, row {i + 2} has zero norm")
-    state.append(rotations.quat_to_6d(q / norm[:, None]))
-  state = np.concatenate(state, axis=1)
-  cond = _columns(path, header, data, list(columns.cond), "cond")
   if len(force) < length:
     raise CSVFormatError(f"{path}: {len(force)} samples, shorter than the window L={length}; drop the file or "
                          "use a shorter data.window")
+  state = [_columns(path, table, list(columns.state), "state")]
+  for group in columns.quaternions:
+    if len(group) != 4:
+      raise CSVFormatError(f"{path}: quaternion group {list(group)} must name 4 columns (x, y, z, w), scalar "
+                           "last; fix config.data.columns.quaternions")
+    q = _columns(path, table, list(group), "quaternions")
+    norm = np.linalg.norm(q, axis=1)
+    if (norm < 1e-6).any():
+      i = int(np.flatnonzero(norm < 1e-6)[0])
+      raise CSVFormatError(f"{path}: quaternion {list(group)}, row {lines[i]} has zero norm")
+    state.append(rotations.quat_to_6d(q / norm[:, None]))
+  state = np.concatenate(state, axis=1)
+  cond = _columns(path, table, list(columns.cond), "cond")
+  rate = None
   if columns.time:
-    t = _columns(path, header, data, [columns.time], "time")[:, 0]
+    t = _columns(path, table, [columns.time], "time")[:, 0]
     step = np.diff(t)
     if (step <= 0).any():
       i = int(np.flatnonzero(step <= 0)[0])
-      raise CSVFormatError(f"{path}: column '{columns.time}' (time) does not increase at row {i + 3} "
+      raise CSVFormatError(f"{path}: column '{columns.time}' (time) does not increase at row {lines[i + 1]} "
                            f"({t[i]} -> {t[i + 1]}); sort the samples or remove duplicates")
+    # the median ignores a few dropped or late samples; 6 digits hide float noise in the stamps
+    rate = float(f"{1.0 / np.median(step):.6g}")
   if columns.label and columns.label in header:
-    label = _columns(path, header, data, [columns.label], "label")[:, 0]
+    label = _columns(path, table, [columns.label], "label")[:, 0]
     if not np.isin(label, (0, 1)).all():
       i = int(np.flatnonzero(~np.isin(label, (0, 1)))[0])
-      raise CSVFormatError(f"{path}: column '{columns.label}' (label), row {i + 2}: {label[i]} is not 0 or 1")
+      raise CSVFormatError(f"{path}: column '{columns.label}' (label), row {lines[i]}: {label[i]} is not 0 or 1")
   elif split == "test":
     raise CSVFormatError(f"{path}: test files need the per-step label column {columns.label!r} "
                          "(config.data.columns.label)")
@@ -113,30 +169,77 @@ def read_episode(path: str, columns, split: str, length: int) -> dict:
     raise CSVFormatError(f"{path}: {split} files must be normal, but column '{columns.label}' labels "
                          f"{int(label.sum())} steps; move the file to test/")
   on = np.flatnonzero(label)
+  info = dict(file=os.path.basename(path)) if rate is None else dict(file=os.path.basename(path), rate_hz=rate)
   return dict(force=force, state=state, cond=cond, label=label.astype(np.uint8),
               kind="anomalous" if len(on) else "normal", onset=float(on[0]) if len(on) else 0.0,
-              duration=float(len(on)), magnitude=0.0, info=dict(file=os.path.basename(path)))
+              duration=float(len(on)), magnitude=0.0, rate_hz=rate, info=info)
 
 
-def load(root: str, columns, length: int, rate_hz: float) -> dict:
-  """{split: Episodes} from ROOT/{train,calibration,test}/*.csv, validated."""
+def split_files(folder: str) -> tuple[list[str], list[str]]:
+  """(paths of the episode files in `folder`, in name order; names of the other entries, ignored)."""
+  names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+  take = [n for n in names if n.lower().endswith(".csv") and not n.startswith(".")
+          and os.path.isfile(os.path.join(folder, n))]
+  return [os.path.join(folder, n) for n in take], [n for n in names if n not in take]
+
+
+class _RateCheck:
+  """The slowest and fastest file so far; refuses a file that widens the spread past the tolerance."""
+
+  def __init__(self, tolerance: float):
+    self.tolerance, self.lo, self.hi, self.rates = tolerance, None, None, []
+
+  def add(self, path: str, rate: float) -> None:
+    for other in (self.lo, self.hi):
+      if other is not None:
+        a, b = sorted((rate, other[1]))
+        if b / a - 1 > self.tolerance:
+          raise CSVFormatError(
+              f"{path}: sampled at {rate:g} Hz (1 / median time step), but {other[0]} at {other[1]:g} Hz: "
+              f"{b / a - 1:.0%} apart, more than data.rate_tolerance={self.tolerance:g}; resample the files "
+              "to one rate (a window of L steps must span the same time in every file), or raise "
+              "--config.data.rate_tolerance")
+    self.lo = (path, rate) if self.lo is None or rate < self.lo[1] else self.lo
+    self.hi = (path, rate) if self.hi is None or rate > self.hi[1] else self.hi
+    self.rates.append(rate)
+
+
+def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float = 0.05) -> dict:
+  """{split: Episodes} from ROOT/{train,calibration,test}/*.csv, validated.
+
+  meta rate_hz: the files' sampling rate from the time column (their median; they agree within
+  `rate_tolerance`, relative), or `rate_hz` when `columns.time` is empty. meta ignored: the names in
+  a split folder that are not episode files.
+  """
   if not root:
     raise CSVFormatError("config.data.root is empty: pass --config.data.root=DIR with DIR/{train,calibration,"
                          "test}/*.csv")
+  rates = _RateCheck(rate_tolerance)
+  recs, ignored = {}, {}
+  for split in SPLITS:
+    folder = os.path.join(root, split)
+    files, ignored[split] = split_files(folder)
+    if not files:
+      others = f" (it holds {ignored[split][:5]})" if ignored[split] else ""
+      raise CSVFormatError(f"{folder}: no .csv files{others}; the layout is ROOT/{{train,calibration,"
+                           "test}/*.csv, one episode per file")
+    recs[split] = []
+    for f in files:
+      r = read_episode(f, columns, split, length)
+      if r["rate_hz"] is not None:
+        rates.add(f, r["rate_hz"])
+      recs[split].append(r)
+  rate = float(f"{np.median(rates.rates):.6g}") if rates.rates else rate_hz
+  names = dict(force_names=list(columns.force),
+               state_names=list(columns.state) + [f"{'_'.join(g)}_6d{k}" for g in columns.quaternions
+                                                  for k in range(6)],
+               cond_names=list(columns.cond))
   out = {}
   for split in SPLITS:
-    files = sorted(glob.glob(os.path.join(root, split, "*.csv")))
-    if not files:
-      raise CSVFormatError(f"{os.path.join(root, split)}: no .csv files; the layout is ROOT/{{train,calibration,"
-                           "test}/*.csv, one episode per file")
-    recs = [read_episode(f, columns, split, length) for f in files]
-    names = dict(force_names=list(columns.force),
-                 state_names=list(columns.state) + [f"{'_'.join(g)}_6d{k}" for g in columns.quaternions
-                                                    for k in range(6)],
-                 cond_names=list(columns.cond))
-    meta = dict(task=os.path.basename(os.path.normpath(root)), source=os.path.join(root, split), rate_hz=rate_hz,
-                **names, episodes=[r["info"] for r in recs])
-    out[split] = episodes_lib.validate(episodes_lib.concatenate(recs, meta), os.path.join(root, split))
+    folder = os.path.join(root, split)
+    meta = dict(task=os.path.basename(os.path.normpath(root)), source=folder, rate_hz=rate, **names,
+                episodes=[r["info"] for r in recs[split]], ignored=ignored[split])
+    out[split] = episodes_lib.validate(episodes_lib.concatenate(recs[split], meta), folder)
   dims = {s: (e.force.shape[1], e.state.shape[1], e.cond.shape[1]) for s, e in out.items()}
   if len(set(dims.values())) != 1:
     raise CSVFormatError(f"{root}: the splits have different channel counts (force, state, cond): {dims}")

@@ -155,14 +155,19 @@ def save(ep: Episodes, path: str) -> None:
   arrays["episode_kind"] = np.asarray(arrays["episode_kind"], dtype="<U32")
   arrays["meta"] = np.array(json.dumps(ep.meta, sort_keys=True))
   tmp = path + ".tmp"
-  with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-    for name, arr in arrays.items():
-      buf = io.BytesIO()
-      np.lib.format.write_array(buf, arr if arr.ndim == 0 else np.ascontiguousarray(arr), allow_pickle=False)
-      info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-      info.compress_type = zipfile.ZIP_DEFLATED
-      zf.writestr(info, buf.getvalue())
-  os.replace(tmp, path)
+  try:
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+      for name, arr in arrays.items():
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, arr if arr.ndim == 0 else np.ascontiguousarray(arr), allow_pickle=False)
+        info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+        info.compress_type = zipfile.ZIP_DEFLATED
+        zf.writestr(info, buf.getvalue())
+    os.replace(tmp, path)
+  except BaseException:  # a full disk or Ctrl-C: leave neither a half-written file nor its .tmp behind
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise
 
 
 def load(path: str) -> Episodes:

@@ -18,15 +18,28 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   if dc.source == "csv":
     from anofjax.data import csv_source
 
-    return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz)
+    # configs saved before rate_tolerance existed (checkpoints' meta) load with its default
+    return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz, dc.get("rate_tolerance", 0.05))
   raise ValueError(f"unknown data.source {dc.source!r}; use 'sim', 'csv' or one of {real.DATASETS}")
 
 
 def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
-  """{"train", "calibration", "test": Windows, "test_kind": [N] str}: the paper's split."""
+  """{"train", "calibration", "test": Windows, "test_kind": [N] str}: the paper's split.
+
+  With `progress`, prints per split what it took, e.g. `train: 6 episodes (ROOT/train) -> 390 windows`,
+  and the entries of a CSV split folder that were ignored.
+  """
   eps = load_episodes(dc, progress)
   out = windows.paper_splits(eps["train"], eps["calibration"], eps["test"], dc.window, dc.stride,
                              dc.n_train, dc.n_calibration, dc.n_test, dc.anomalous_fraction, dc.seed)
+  if progress:
+    for split in ("train", "calibration", "test"):
+      ep = eps[split]
+      line = f"{split}: {ep.num_episodes} episodes ({ep.meta.get('source', dc.source)}) -> {len(out[split])} windows"
+      ignored = ep.meta.get("ignored")
+      if ignored:
+        line += f"; ignored {len(ignored)} (not .csv, hidden or a folder): {', '.join(ignored)}"
+      print(line)
   out["test_kind"] = np.asarray(eps["test"].episode_kind)[out["test"].episode]
   out["meta"] = eps["test"].meta
   return out

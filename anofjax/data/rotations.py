@@ -1,23 +1,25 @@
 """Rotation representations. Quaternions are discontinuous for learning (q and -q are the same
 rotation); the 6D representation of Zhou et al. (CVPR 2019) keeps the first two columns of the
 rotation matrix, which is continuous. Host-side numpy: conversion happens when data are loaded.
+
+Quaternions are scalar last, (x, y, z, w), as ROS and the CSV layout write them.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-  """[..., 4] unit quaternions (w, x, y, z) -> [..., 3, 3] rotation matrices."""
+  """[..., 4] quaternions (x, y, z, w), scalar last, any non-zero norm -> [..., 3, 3] rotation matrices."""
   q = np.asarray(q, np.float64)
-  q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-  w, x, y, z = np.moveaxis(q, -1, 0)
-  return np.stack([
-      np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-  ], -2)
+  if q.shape[-1] != 4:
+    raise ValueError(f"quaternions must have 4 components (x, y, z, w) in the last axis, got shape {q.shape}")
+  flat = q.reshape(-1, 4)
+  # scipy's Rotation is 1-D in the releases this project supports: flatten, convert, restore.
+  r = Rotation.from_quat(flat).as_matrix() if len(flat) else np.zeros((0, 3, 3))
+  return r.reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_6d(r: np.ndarray) -> np.ndarray:
@@ -36,7 +38,7 @@ def sixd_to_matrix(d6: np.ndarray) -> np.ndarray:
 
 
 def quat_to_6d(q: np.ndarray) -> np.ndarray:
-  """[..., 4] quaternions (w, x, y, z) -> [..., 6]."""
+  """[..., 4] quaternions (x, y, z, w), scalar last -> [..., 6]: the first two columns of the matrix."""
   return matrix_to_6d(quat_to_matrix(q))
 
 

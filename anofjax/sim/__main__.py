@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -22,9 +23,22 @@ def main(argv=None) -> int:
   args = ap.parse_args(argv)
   if args.normal < 0 or args.anomalous < 0 or args.normal + args.anomalous == 0:
     ap.error("--normal and --anomalous must be >= 0 and not both 0")
+  # Checked before simulating: the write comes only after minutes of simulation.
+  out_dir = os.path.dirname(os.path.abspath(args.out))
+  if os.path.isdir(args.out):
+    ap.error(f"--out {args.out} is a directory; give a file name in it, e.g. --out {os.path.join(args.out, 'x.npz')}")
+  if not os.path.isdir(out_dir):
+    ap.error(f"--out {args.out}: directory {out_dir} does not exist; create it (mkdir -p {out_dir}) or write "
+             "elsewhere")
+  if not os.access(out_dir, os.W_OK | os.X_OK):
+    ap.error(f"--out {args.out}: directory {out_dir} is not writable; pick a directory you may write to")
   t0 = time.perf_counter()
-  ep = generate.generate(args.task, args.normal, args.anomalous, args.seed, args.workers,
-                         progress=not args.no_progress)
+  try:
+    ep = generate.generate(args.task, args.normal, args.anomalous, args.seed, args.workers,
+                           progress=not args.no_progress)
+  except KeyboardInterrupt:
+    print(f"\ninterrupted: nothing written to {args.out}", file=sys.stderr)
+    return 130
   dt = time.perf_counter() - t0
   episodes.save(ep, args.out)
   n = ep.num_episodes

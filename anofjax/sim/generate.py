@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import sys
 
 import numpy as np
@@ -61,6 +62,11 @@ def _job(args):
   return simulate_one(*args)
 
 
+def _ignore_interrupt() -> None:
+  # Ctrl-C reaches the whole process group: the parent stops the pool, the workers print nothing.
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers: int | None = None,
              progress: bool = True) -> episodes_lib.Episodes:
   """Simulate `n_normal` normal and `n_anomalous` anomalous episodes of a task.
@@ -81,7 +87,7 @@ def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers
   else:
     # fork keeps startup cheap (episodes share no state), but is unsafe once JAX's threads exist.
     ctx = mp.get_context("spawn" if "jax" in sys.modules else "fork")
-    with ctx.Pool(workers) as pool:
+    with ctx.Pool(workers, initializer=_ignore_interrupt) as pool:
       recs = []
       for r in pool.imap(_job, jobs, chunksize=1):
         recs.append(r)
