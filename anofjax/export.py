@@ -2,7 +2,9 @@
 scaling constants, timesteps and threshold, in one file a robot-side process loads without the
 training code or configs (it needs only jax).
 
-File layout (a zip): `scorer.stablehlo` (jax.export serialisation) and `meta.json`.
+File layout (a zip): `scorer.stablehlo` (jax.export serialisation) and `meta.json`, which holds the
+SHA-256 of the StableHLO (format "anofjax-scorer-v2"): `load_scorer` refuses a damaged file, which could
+otherwise load and score NaN, and warns that a v1 file (no checksum) cannot be verified.
 
 python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams 1]
 exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
@@ -11,32 +13,63 @@ exports a trained workdir's default scorer with the threshold that `anofjax.onli
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import warnings
 import zipfile
+import zlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from anofjax import cli_args
+
+
+FORMAT = "anofjax-scorer-v2"
+MEMBERS = ("scorer.stablehlo", "meta.json")
+
+
+def _check_streams(n) -> None:
+  if int(n) != n or n < 1:
+    raise ValueError(f"streams must be >= 1, got {n}: the scorer is exported for batches of that many windows")
+
 
 def export_scorer(score_fn, params, batch: int, length: int, dims: dict, path: str, meta: dict) -> None:
   """Serialise windows [batch, ...], key -> scores [batch] with `params` closed over as constants."""
+  _check_streams(batch)
   fn = jax.jit(lambda force, state, cond, key: score_fn(params, {"force": force, "state": state, "cond": cond},
                                                         key))
   spec = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)
   exp = jax.export.export(fn)(spec(batch, length, dims["force"]), spec(batch, length, dims["state"]),
                               spec(batch, dims["cond"]), jax.ShapeDtypeStruct((2,), jnp.uint32))
-  info = dict(meta, batch=batch, length=length, dims=dict(dims), format="anofjax-scorer-v1")
+  payload = bytes(exp.serialize())
+  info = dict(meta, batch=batch, length=length, dims=dict(dims), format=FORMAT,
+              sha256=hashlib.sha256(payload).hexdigest())
   with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
-    z.writestr("scorer.stablehlo", bytes(exp.serialize()))
+    z.writestr("scorer.stablehlo", payload)
     z.writestr("meta.json", json.dumps(info, indent=1))
 
 
 def load_scorer(path: str):
-  """(call, meta): call(force [B, L, Df], state [B, L, Ds], cond [B, Dc], key uint32[2]) -> scores [B]."""
-  with zipfile.ZipFile(path) as z:
-    exp = jax.export.deserialize(bytearray(z.read("scorer.stablehlo")))
-    meta = json.loads(z.read("meta.json"))
+  """(call, meta): call(force [B, L, Df], state [B, L, Ds], cond [B, Dc], key uint32[2]) -> scores [B].
+
+  ValueError if the file is not a scorer file or its StableHLO does not match its checksum."""
+  try:
+    with zipfile.ZipFile(path) as z:
+      payload, raw_meta = (z.read(m) for m in MEMBERS)
+    meta = json.loads(raw_meta)
+  except (zipfile.BadZipFile, zlib.error, EOFError, KeyError, json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise ValueError(f"{path}: not an anofjax scorer file, or a damaged one (expected a zip holding "
+                     f"{' and '.join(MEMBERS)}): {e}; re-export with python -m anofjax.export") from e
+  if "sha256" in meta:
+    if hashlib.sha256(payload).hexdigest() != meta["sha256"]:
+      raise ValueError(f"{path}: damaged: scorer.stablehlo does not match the SHA-256 in meta.json; re-export "
+                       "with python -m anofjax.export")
+  else:
+    warnings.warn(f"{path}: format {meta.get('format', 'anofjax-scorer-v1')} has no checksum, so the scorer "
+                  "cannot be verified; re-export with python -m anofjax.export to add one", stacklevel=2)
+  exp = jax.export.deserialize(bytearray(payload))
 
   def call(force, state, cond, key):
     b = meta["batch"]
@@ -54,6 +87,7 @@ def export_workdir(workdir: str, path: str, streams: int = 1) -> dict:
   from anofjax import checkpoint, online_eval, scoring
   from anofjax.data import scaling
 
+  _check_streams(streams)
   calib = online_eval.load_threshold(workdir)
   restored = checkpoint.restore_for_inference(workdir)
   model = restored["model"]
@@ -70,7 +104,8 @@ def main(argv=None) -> None:
   ap = argparse.ArgumentParser(prog="python -m anofjax.export", description=__doc__.split("\n\n")[0])
   ap.add_argument("--workdir", required=True)
   ap.add_argument("--out", required=True)
-  ap.add_argument("--streams", type=int, default=1, help="windows per call (robots scored together)")
+  ap.add_argument("--streams", type=cli_args.at_least_one, default=1,
+                  help="windows per call (robots scored together)")
   args = ap.parse_args(argv)
   meta = export_workdir(args.workdir, args.out, args.streams)
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))

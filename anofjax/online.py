@@ -2,8 +2,10 @@
 alarm when the score exceeds the calibrated threshold tau.
 
 The buffer is a pytree of fixed shape [S, L, D] for S streams (robots), so memory is constant over
-arbitrarily long streams and the jitted step never recompiles. Host-side policy (bad samples, gaps in
-the timestamps) lives in `StreamingDetector`; the jitted core is pure.
+arbitrarily long streams and the jitted step never recompiles. Host-side checks and policy live in
+`StreamingDetector`: sample and timestamp shapes, timestamps that must increase, bad (NaN/inf) samples,
+gaps in the timestamps and each stream's health (a sensor that stays bad is an alarm); the jitted core
+is pure. `calibrate` refuses non-finite scores: a NaN threshold would never alarm.
 """
 
 from __future__ import annotations
@@ -65,61 +67,107 @@ def make_step(score_fn):
 
 
 class StreamingDetector:
-  """Feed one sample per stream at the sensor rate; get score, threshold and alarm per stream.
+  """Feed one sample per stream at the sensor rate; get score, threshold, alarm and health per stream.
+
+  Samples must be force [S, Df], state [S, Ds], cond [S, Dc] (a single stream may drop the stream axis)
+  and timestamps [S] (or a scalar for one stream); any other shape, a non-finite timestamp or one that
+  does not increase on its stream raises ValueError under every policy, and a refused sample changes
+  nothing.
 
   bad_sample: what a NaN/inf sample does — "raise" (stop: the sensor is broken), "skip" (drop the
     sample: the window does not advance) or "hold" (repeat the stream's last good sample).
+  max_bad: under "skip"/"hold", the most bad samples in a row that are bridged; the stream's health is
+    "holding" while its run of bad samples is at most this long and "stale" beyond it, and a stale
+    stream alarms whether or not its window is ready (a sensor fault is a stop condition). 0: the first
+    bad sample alarms.
   max_gap_s: with timestamps, a gap larger than this empties the stream's buffer (no window spans a
-    gap) — or raises, if bad_sample is "raise". None: timestamps are not checked.
+    gap) — or raises, if bad_sample is "raise". None: gaps are not checked.
   """
 
   def __init__(self, score_fn, params, length: int, dims: dict, threshold: float, n_streams: int = 1,
-               bad_sample: str = "raise", max_gap_s: float | None = None, seed: int = 0):
+               bad_sample: str = "raise", max_gap_s: float | None = None, max_bad: int = 10, seed: int = 0):
     if bad_sample not in POLICIES:
       raise ValueError(f"bad_sample must be one of {POLICIES}, got {bad_sample!r}")
+    if int(n_streams) != n_streams or n_streams < 1:
+      raise ValueError(f"n_streams must be >= 1, got {n_streams}")
+    if int(max_bad) != max_bad or max_bad < 0:
+      raise ValueError(f"max_bad must be >= 0 (bad samples in a row bridged before the stream alarms), "
+                       f"got {max_bad}")
     self.params, self.length, self.dims, self.threshold = params, length, dims, float(threshold)
-    self.n, self.policy, self.max_gap = n_streams, bad_sample, max_gap_s
+    self.n, self.policy, self.max_gap, self.max_bad = int(n_streams), bad_sample, max_gap_s, int(max_bad)
     # Committed to the device from the start: the step's outputs are, and a buffer that changed from
     # uncommitted to committed after the first sample would compile the step a second time.
-    self.buf = jax.device_put(init_buffer(n_streams, length, dims), jax.devices()[0])
+    self.buf = jax.device_put(init_buffer(self.n, length, dims), jax.devices()[0])
     self._step = make_step(score_fn)
     self._key = jax.random.PRNGKey(seed)
     self._i = 0
     # last good sample per stream, for "hold"
-    self._last = tuple(np.zeros((n_streams, dims[r]), np.float32) for r in ("force", "state", "cond"))
-    self._have = np.zeros(n_streams, bool)
-    self._t = np.full(n_streams, np.nan)
+    self._last = tuple(np.zeros((self.n, dims[r]), np.float32) for r in ("force", "state", "cond"))
+    self._have = np.zeros(self.n, bool)
+    self._t = np.full(self.n, np.nan)
+    self._bad_run = np.zeros(self.n, np.int64)
 
   def reset(self, streams=None) -> None:
+    """Start the streams (default all) afresh, e.g. for a new episode: empty buffer, no last timestamp,
+    no run of bad samples."""
+    idx = self._empty(streams)
+    self._bad_run[idx] = 0
+
+  def _empty(self, streams=None) -> np.ndarray:
     idx = np.arange(self.n) if streams is None else np.atleast_1d(streams)
     mask = jnp.asarray(np.isin(np.arange(self.n), idx))
     self.buf = self.buf.replace(count=jnp.where(mask, 0, self.buf.count))
     self._t[idx] = np.nan
+    return idx
+
+  def _sample(self, name: str, a, width: int | None) -> np.ndarray:
+    """a as [S, width] (t, width None: [S]); only a single stream may drop the stream axis."""
+    a = np.asarray(a, np.float64 if width is None else np.float32)
+    want = (self.n,) if width is None else (self.n, width)
+    if a.shape == want or (self.n == 1 and a.shape == want[1:]):
+      return a.reshape(want)
+    alt = f" or {want[1:]}" if self.n == 1 else ""
+    if width is None:
+      raise ValueError(f"t has shape {a.shape}; expected {want} = [streams]{alt} ({self.n} stream(s))")
+    raise ValueError(f"{name} sample has shape {a.shape}; expected {want} = [streams, channels]{alt} "
+                     f"({self.n} stream(s), the model expects {width} {name} channels)")
 
   def feed(self, force, state, cond, t=None) -> dict:
     """force [S, Df], state [S, Ds], cond [S, Dc] (S = n_streams; a single stream may drop the axis);
-    t: [S] timestamps (s) or None. Returns score [S], ready [S], alarm [S] and the threshold."""
-    f, s, c = (np.asarray(a, np.float32).reshape(self.n, -1) for a in (force, state, cond))
-    for name, a, d in (("force", f, self.dims["force"]), ("state", s, self.dims["state"]),
-                       ("cond", c, self.dims["cond"])):
-      if a.shape[1] != d:
-        raise ValueError(f"{name} sample has {a.shape[1]} channels, the model expects {d}")
-    active = np.ones(self.n, bool)
+    t: [S] timestamps in s (a scalar for one stream), increasing on each stream, or None.
+
+    Returns score [S], ready [S], alarm [S] (score > threshold on a ready window, or the stream is
+    stale), health [S] ("good", "holding" or "stale"), bad_run [S] (bad samples in a row, 0 after a good
+    one) and the threshold.
+    """
+    f, s, c = (self._sample(r, a, self.dims[r]) for r, a in (("force", force), ("state", state), ("cond", cond)))
+    good = np.isfinite(f).all(1) & np.isfinite(s).all(1) & np.isfinite(c).all(1)
+    gap = np.zeros(self.n, bool)
     if t is not None:
-      t = np.asarray(t, np.float64).reshape(self.n)
+      t = self._sample("t", t, None)
+      if not np.isfinite(t).all():
+        w = np.flatnonzero(~np.isfinite(t))
+        raise ValueError(f"timestamps are not finite on stream(s) {w.tolist()}: {t[w].tolist()} s")
+      back = t <= self._t  # False where the stream has no last timestamp (NaN: new or reset)
+      if back.any():
+        w = np.flatnonzero(back)
+        raise ValueError(f"timestamps do not increase on stream(s) {w.tolist()}: {self._t[w].tolist()} s, "
+                         f"then {t[w].tolist()} s")
       if self.max_gap is not None:
         gap = (t - self._t) > self.max_gap
-        if gap.any():
-          if self.policy == "raise":
-            raise ValueError(f"timestamp gap > {self.max_gap} s on stream(s) {np.flatnonzero(gap).tolist()}")
-          self.reset(np.flatnonzero(gap))
+        if gap.any() and self.policy == "raise":
+          raise ValueError(f"timestamp gap > {self.max_gap} s on stream(s) {np.flatnonzero(gap).tolist()}")
+    if not good.all() and self.policy == "raise":
+      raise ValueError(f"stream(s) {np.flatnonzero(~good).tolist()}: NaN/inf in the sample; "
+                       "policy bad_sample='raise'")
+    # Every check has passed: only now does the detector's state change.
+    if gap.any():
+      self._empty(np.flatnonzero(gap))
+    if t is not None:
       self._t = t
-    good = np.isfinite(f).all(1) & np.isfinite(s).all(1) & np.isfinite(c).all(1)
+    active = np.ones(self.n, bool)
     if not good.all():
       bad = ~good
-      if self.policy == "raise":
-        raise ValueError(f"stream(s) {np.flatnonzero(bad).tolist()}: NaN/inf in the sample; "
-                         "policy bad_sample='raise'")
       held = bad & self._have if self.policy == "hold" else np.zeros_like(bad)
       for new, last in zip((f, s, c), self._last):
         new[held] = last[held]
@@ -129,24 +177,47 @@ class StreamingDetector:
       for new, last in zip((f, s, c), self._last):
         last[good] = new[good]
       self._have |= good
+    self._bad_run = np.where(good, 0, self._bad_run + 1)
     self.buf, score, ready = self._step(self.params, self.buf, f, s, c, active, self._key,
                                         np.uint32(self._i & 0xFFFFFFFF))
     self._i += 1
     score, ready = jax.device_get((score, ready))
-    return dict(score=score, ready=ready, alarm=ready & (score > self.threshold), threshold=self.threshold)
+    stale = self._bad_run > self.max_bad
+    health = np.where(stale, "stale", np.where(self._bad_run > 0, "holding", "good"))
+    return dict(score=score, ready=ready, alarm=(ready & (score > self.threshold)) | stale, threshold=self.threshold,
+                health=health, bad_run=self._bad_run.copy())
 
 
-def calibrate(scores_per_run, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01) -> float:
+def calibrate(scores_per_run, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+              not_ready: int = 0) -> float:
   """Threshold from the scores of normal calibration runs (a list of [T_i] arrays, or one array).
 
   "max": the paper's online rule, the largest score over the runs; "mean_std": mean + k_std * std (the
   paper's offline F1_c rule); "quantile": the (1 - false_alarm_rate) quantile, i.e. that target rate of
   false alarms per scored window on normal data.
+  not_ready: leading entries of each run that are not scores (the first L-1 steps of an episode, before
+    its first full window) and are dropped. Any other NaN/inf score is a ValueError: it comes from bad
+    data, and a NaN threshold would never alarm.
   """
-  s = np.concatenate([np.ravel(r) for r in scores_per_run]) if isinstance(scores_per_run, (list, tuple)) else \
-      np.ravel(scores_per_run)
+  if int(not_ready) != not_ready or not_ready < 0:
+    raise ValueError(f"not_ready must be >= 0, got {not_ready}")
+  many = isinstance(scores_per_run, (list, tuple))
+  runs = [np.ravel(r)[not_ready:] for r in (scores_per_run if many else [scores_per_run])]
+  s = np.concatenate(runs) if runs else np.zeros(0)
   if s.size == 0:
     raise ValueError("no calibration scores")
+  n_bad = int((~np.isfinite(s)).sum())
+  if n_bad:
+    where = []
+    for i, r in enumerate(runs):
+      pos = np.flatnonzero(~np.isfinite(r)) + not_ready
+      if len(pos):
+        shown = pos[:8].tolist() + (["..."] if len(pos) > 8 else [])
+        where.append((f"run {i} at " if many else "at ") + f"position(s) [{', '.join(map(str, shown))}]")
+    raise ValueError(f"{n_bad} of {s.size} calibration scores are not finite: {'; '.join(where)}. Likely "
+                     "NaN/inf samples in those calibration runs (a bad sensor or recording) or in the "
+                     "checkpoint, or scores of windows that were not full yet (drop them: not_ready=L-1); "
+                     "a NaN threshold would never alarm")
   if rule == "max":
     return float(s.max())
   if rule == "mean_std":

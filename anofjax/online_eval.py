@@ -9,6 +9,10 @@ python -m anofjax.online_eval --workdir runs/socket [--runs 3] [--rule max] [--f
 3. Write `workdir/online.json`: the threshold of `--rule` with its rule and calibration runs (what
    `anofjax.export` puts in the deployable file, and `replay` draws), every rule's threshold and metrics.
 
+Only the first L-1 scores of an episode (no full window yet) are not scores. A NaN/inf score anywhere
+else comes from bad data: in a calibration run it is refused (a NaN threshold would never alarm), in a
+test episode it counts as an alarm (the robot would stop on it).
+
 Streaming one sample at a time and scoring every stride-1 window of the episode give the same scores
 (`episode_scores` is tested against `StreamingDetector`), so the episodes are scored in batches here.
 """
@@ -24,7 +28,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from anofjax import checkpoint, online, scoring
+from anofjax import checkpoint, cli_args, online, scoring
 
 RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = "online.json"
@@ -63,16 +67,29 @@ def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256)
   return out
 
 
-def thresholds(cal_scores: list[np.ndarray], k_std: float, false_alarm_rate: float) -> dict:
-  s = [c[np.isfinite(c)] for c in cal_scores]
-  return {r: online.calibrate(s, r, k_std=k_std, false_alarm_rate=false_alarm_rate) for r in RULES}
+def thresholds(cal_scores: list[np.ndarray], length: int, k_std: float, false_alarm_rate: float) -> dict:
+  """{rule: tau} from the calibration episodes' scores [T_i] (`episode_scores`, window length L): the
+  first L-1 entries are dropped, any other non-finite score is a ValueError (see `online.calibrate`)."""
+  return {r: online.calibrate(list(cal_scores), r, k_std=k_std, false_alarm_rate=false_alarm_rate,
+                              not_ready=length - 1) for r in RULES}
 
 
-def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], taus: dict, rate_hz: float) -> dict:
-  """{rule: summary} of the test episodes' alarms (score > tau) under each rule's threshold."""
+def alarms(scores: np.ndarray, tau: float, length: int) -> np.ndarray:
+  """[T] alarm of an episode's scores [T]: score > tau, or not finite (bad data stops the robot too);
+  the first L-1 steps, before the first full window, never alarm."""
+  scores = np.asarray(scores)
+  out = ~(scores <= tau)
+  out[:length - 1] = False
+  return out
+
+
+def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], taus: dict, rate_hz: float,
+                    length: int) -> dict:
+  """{rule: summary} of the test episodes' alarms (`alarms`: score > tau or non-finite, after the first
+  L-1 steps) under each rule's threshold."""
   out = {}
   for rule, tau in taus.items():
-    per = [online.episode_metrics(np.isfinite(s) & (s > tau), y, rate_hz) for s, y in zip(test_scores, labels)]
+    per = [online.episode_metrics(alarms(s, tau, length), y, rate_hz) for s, y in zip(test_scores, labels)]
     out[rule] = dict(threshold=tau, **online.summarize(per))
   return out
 
@@ -83,6 +100,10 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
 
   if rule not in RULES:
     raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
+  if int(runs) != runs or runs < 1:
+    raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
+  if int(batch) != batch or batch < 1:
+    raise ValueError(f"batch must be >= 1, got {batch} (windows scored per call)")
   restored = checkpoint.restore_for_inference(workdir)
   model, meta = restored["model"], restored["meta"]
   spec = model.spec
@@ -96,7 +117,7 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
   key = jax.random.PRNGKey(seed)
   score = lambda ep: episode_scores(scorer, restored["params"], ep, spec["length"], key, batch)
   cal = [score(eps["calibration"].episode(int(i))) for i in normal[:runs]]
-  taus = thresholds(cal, k_std, false_alarm_rate)
+  taus = thresholds(cal, spec["length"], k_std, false_alarm_rate)
   test = eps["test"]
   test_scores, labels = [], []
   for i in range(test.num_episodes):
@@ -110,7 +131,7 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
   result = dict(threshold=taus[rule], rule=rule, calibration_runs=runs, k_std=k_std,
                 false_alarm_rate=false_alarm_rate, scorer=scorer_name, seed=seed, step=restored["step"],
                 rate_hz=test.meta["rate_hz"], task=test.meta["task"],
-                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"]))
+                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], spec["length"]))
   with open(os.path.join(workdir, ONLINE_FILE), "w") as f:
     json.dump(result, f, indent=1)
   return result
@@ -129,7 +150,8 @@ def load_threshold(workdir: str) -> dict:
 def main(argv=None) -> None:
   ap = argparse.ArgumentParser(prog="python -m anofjax.online_eval", description=__doc__.split("\n\n")[0])
   ap.add_argument("--workdir", required=True)
-  ap.add_argument("--runs", type=int, default=3, help="normal calibration runs streamed to set tau")
+  ap.add_argument("--runs", type=cli_args.at_least_one, default=3,
+                  help="normal calibration runs streamed to set tau")
   ap.add_argument("--rule", default="max", choices=RULES, help="the rule whose threshold is saved")
   ap.add_argument("--k-std", type=float, default=0.5)
   ap.add_argument("--false-alarm-rate", type=float, default=0.01, help="per window, for the quantile rule")

@@ -59,12 +59,12 @@ def main(argv=None) -> None:
   else:
     rule, runs = args.rule or "max", args.calibration_runs
     cal = [stream_episode(det, eps["calibration"].episode(i)) for i in range(runs)]
-    tau = online.calibrate([c[np.isfinite(c)] for c in cal], rule)
+    tau = online.calibrate(cal, rule, not_ready=length - 1)
   test = eps["test"]
   i = args.episode if args.episode is not None else int(np.flatnonzero(test.episode_kind != "normal")[0])
   ep = test.episode(i)
   s = stream_episode(det, ep)
-  alarm = np.isfinite(s) & (s > tau)
+  alarm = online_eval.alarms(s, tau, length)
   t = np.arange(len(s)) / test.meta["rate_hz"]
   fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
   for c, n in enumerate(test.meta["force_names"][:3]):

@@ -36,14 +36,54 @@ def check_windows(length: int, dims: dict, windows: dict) -> None:
                        f"(L={length}, Df={dims['force']}, Ds={dims['state']}, Dc={dims['cond']})")
 
 
+# The score of a window that holds a NaN/inf sample, or whose score came out non-finite: above every
+# threshold, so `score > tau` alarms. A NaN would compare False and pass a broken window as normal.
+NONFINITE_SCORE = float("inf")
+ROLES = ("force", "state", "cond")
+
+
+def finite_windows(windows: dict):
+  """[N] bool: every sample of the window's force [N, L, Df], state [N, L, Ds] and cond [N, Dc] is finite."""
+  xp = jnp if any(isinstance(windows[r], jax.Array) for r in ROLES) else np
+  ok = xp.ones(windows["force"].shape[0], bool)
+  for r in ROLES:
+    a = windows[r]
+    ok = ok & xp.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
+  return ok
+
+
 def raw_score_fn(scaled_score_fn, length: int, dims: dict):
-  """score_fn(params, windows, key) -> [N] on raw windows, params = {"net": ..., "scaler": ...}."""
+  """score_fn(params, windows, key) -> [N] on raw windows, params = {"net": ..., "scaler": ...}.
+
+  A window with a non-finite sample, or a non-finite score, scores NONFINITE_SCORE (+inf); its samples
+  are zeroed before the network so that nothing of it reaches another window's computation.
+  """
 
   def score_fn(params, windows, key):
     check_windows(length, dims, windows)
-    return scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], windows), key)
+    ok = finite_windows({r: jnp.asarray(windows[r]) for r in ROLES})
+    clean = {r: jnp.where(jnp.isfinite(windows[r]), windows[r], 0.0) for r in ROLES}
+    s = scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], clean), key)
+    return jnp.where(ok & jnp.isfinite(s), s, NONFINITE_SCORE)
 
   return score_fn
+
+
+def describe_nonfinite(windows: dict, bad) -> str:
+  """Which of the windows `bad` (indices) hold NaN/inf samples, with the first sample at fault."""
+  bad = np.asarray(bad)
+  first = int(bad[0])
+  where = ""
+  for r in ROLES:
+    a = np.asarray(windows[r][first])
+    hit = np.argwhere(~np.isfinite(a))
+    if len(hit):
+      pos = hit[0]
+      where = (f"{r} channel {pos[-1]}" + (f", step {pos[0]}" if a.ndim == 2 else "") + f" = {a[tuple(pos)]}")
+      break
+  shown = bad[:10].tolist()
+  more = f" and {len(bad) - 10} more" if len(bad) > 10 else ""
+  return f"windows {shown}{more} hold NaN/inf samples (window {first}: {where})"
 
 
 # Windows per network call inside the parallel scorer (x K rows each): on the project's CPU as fast
@@ -151,7 +191,10 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
 
   Every chunk has the same shape (the last one is padded), so the function compiles once; each
   chunk draws its noise from fold_in(key, chunk index), so results do not depend on N's remainder.
+  Any non-finite score is an error naming the windows: an evaluation of broken data has no answer.
   """
+  if int(batch_size) < 1:
+    raise ValueError(f"batch_size must be >= 1 (windows per scorer call), got {batch_size}")
   n = len(windows["force"])
   out = np.empty(n, np.float32)
   for i, s in enumerate(range(0, n, batch_size)):
@@ -160,8 +203,15 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
     if m < batch_size:
       chunk = {k: np.concatenate([v, np.repeat(v[-1:], batch_size - m, 0)]) for k, v in chunk.items()}
     out[s:s + m] = np.asarray(score_fn(params, chunk, jax.random.fold_in(key, i)))[:m]
-  if not np.all(np.isfinite(out)):
-    raise FloatingPointError("non-finite anomaly scores: the inputs or the checkpoint hold NaN/inf")
+  bad = np.flatnonzero(~np.isfinite(out))
+  if len(bad):
+    ok = finite_windows({r: np.asarray(windows[r]) for r in ROLES})
+    broken_in = bad[~ok[bad]]
+    if len(broken_in):
+      raise ValueError(f"{describe_nonfinite(windows, broken_in)}: they score {NONFINITE_SCORE} (an alarm); "
+                       "drop or repair those samples before evaluating")
+    raise FloatingPointError(f"windows {bad[:10].tolist()} have finite samples but non-finite scores: the "
+                             "checkpoint's params hold NaN/inf or the method overflowed on them")
   return out
 
 

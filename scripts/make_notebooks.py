@@ -7,6 +7,8 @@ def nb(cells):
   n.metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
                 "language_info": {"name": "python"}}
   n.cells = [nbf.v4.new_markdown_cell(c[1]) if c[0] == "md" else nbf.v4.new_code_cell(c[1]) for c in cells]
+  for i, cell in enumerate(n.cells):  # fixed ids: regenerating a notebook changes only what was edited
+    cell.id = f"cell-{i:02d}"
   return n
 
 quick = [
@@ -85,11 +87,12 @@ tau = calib["threshold"]
 spec = checkpoint.restore_for_inference(workdir)["model"].spec  # window length, channel counts
 det = online.StreamingDetector(score_fn, params, spec["length"], spec["dims"], threshold=tau)
 ep = test.episode(anom_i)
-scores = np.full(len(ep["label"]), np.nan)
+scores, alarms = np.full(len(ep["label"]), np.nan), np.zeros(len(ep["label"]), bool)
 for i in range(len(ep["label"])):
   r = det.feed(ep["force"][i], ep["state"][i], ep["cond"][i])
   scores[i] = r["score"][0] if r["ready"][0] else np.nan
-alarm = np.flatnonzero(np.isfinite(scores) & (scores > tau))
+  alarms[i] = r["alarm"][0]  # score > tau on a full window, or a sensor that stays bad (r["health"])
+alarm = np.flatnonzero(alarms)
 t = np.arange(len(scores)) / rate
 plt.figure(figsize=(11, 3))
 plt.plot(t, scores, "k", lw=1, label="score")

@@ -1,5 +1,5 @@
-"""Streaming detection: buffer order and constant memory, bad-sample policies, calibration rules,
-online metrics, the export round trip, and a simulated episode that alarms after its onset only."""
+"""Streaming detection: buffer order and constant memory, bad-sample policies, sample shapes, calibration
+rules, online metrics, the export round trip, and a simulated episode that alarms after its onset only."""
 
 import jax
 import jax.numpy as jnp
@@ -55,8 +55,19 @@ def test_bad_sample_policies():
     out = hold.feed([[v, 0]], [[0]], [[0]])
   np.testing.assert_array_equal(hold.buf.force[0, :, 0], [1, 2, 2, 3])
   assert np.isfinite(out["score"]).all()
-  with pytest.raises(ValueError, match="force sample has 3 channels, the model expects 2"):
+  with pytest.raises(ValueError, match=r"force sample has shape \(1, 3\); expected \(1, 2\) = \[streams, channels\] or "
+                                       r"\(2,\) \(1 stream\(s\), the model expects 2 force channels\)"):
     _detector().feed([[1.0, 2.0, 3.0]], [[0]], [[0]])
+
+
+def test_a_single_stream_may_drop_the_stream_axis():
+  det = _detector(max_gap_s=1.0)
+  for i in range(4):  # [D] samples with a scalar time, alternating with [1, D] samples and [1] times
+    flat = i % 2 == 1
+    f, s, c, t = ([float(i), 0.0], [0.0], [1.0], 0.01 * i) if flat else ([[float(i), 0.0]], [[0.0]], [[1.0]], [0.01 * i])
+    out = det.feed(f, s, c, t=t)
+  assert out["ready"].tolist() == [True] and out["health"].tolist() == ["good"]
+  np.testing.assert_array_equal(det.buf.force[0, :, 0], [0, 1, 2, 3])
 
 
 def test_a_timestamp_gap_empties_the_buffer_or_raises():
@@ -111,6 +122,6 @@ def test_exported_scorer_matches_the_in_process_scorer(tmp_path):
        "cond": rng.uniform(-1, 1, (3, 1)).astype(np.float32)}
   key = jax.random.PRNGKey(4)
   np.testing.assert_allclose(call(w["force"], w["state"], w["cond"], key), jax.jit(fn)(params, w, key), rtol=1e-5)
-  assert meta["threshold"] == 0.7 and meta["length"] == 8
+  assert meta["threshold"] == 0.7 and meta["length"] == 8 and meta["format"] == "anofjax-scorer-v2"
   with pytest.raises(ValueError, match="exported for batches of 3"):
     call(w["force"][:2], w["state"][:2], w["cond"][:2], key)

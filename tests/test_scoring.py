@@ -129,7 +129,8 @@ def test_bad_windows_get_a_clear_error():
   with pytest.raises(ValueError, match="timesteps must lie in 1..100"):
     scoring.make_parallel_score_fn(spec, (0, 10))
   nan = dict(w, force=np.where(np.arange(16)[None, :, None] == 3, np.nan, w["force"]).astype(np.float32))
-  with pytest.raises(FloatingPointError, match="non-finite anomaly scores"):
+  with pytest.raises(ValueError, match=r"windows \[0, 1, 2, 3, 4\] hold NaN/inf samples \(window 0: force channel 0, "
+                                       r"step 3 = nan\)"):
     scoring.score_batched(jax.jit(fn), params, nan, jax.random.PRNGKey(0), batch_size=8)
 
 
