@@ -8,7 +8,7 @@ import os
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from anofjax import detectors, evaluation, sharding
+from anofjax import config_validation, detectors, evaluation, sharding
 from anofjax.data import loading
 
 FLAGS = flags.FLAGS
@@ -21,6 +21,7 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
   config, workdir = FLAGS.config, FLAGS.workdir
+  config_validation.validate(config)
   sharding.initialize_distributed(config.parallel)
   detector = detectors.restore(config, workdir)
   splits = loading.load_splits(config.data)

@@ -1,5 +1,7 @@
 """Train AnoF-Diff, then evaluate it: python train.py --config configs/socket.py --workdir runs/socket"""
 
+import sys
+
 from absl import app, flags, logging
 from ml_collections import config_flags
 
@@ -21,7 +23,11 @@ def main(argv):
   sharding.initialize_distributed(config.parallel)
   workdir = FLAGS.workdir or default_workdir(config)
   print(f"workdir: {workdir}", flush=True)
-  train_lib.train_and_evaluate(config, workdir)
+  try:
+    train_lib.train_and_evaluate(config, workdir)
+  except KeyboardInterrupt as e:  # Ctrl-C: one line, not a traceback per thread
+    print(f"\n{e if isinstance(e, train_lib.Interrupted) else 'interrupted'}", file=sys.stderr, flush=True)
+    sys.exit(130)
 
 
 def default_workdir(config) -> str:

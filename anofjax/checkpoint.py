@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import warnings
 
 import jax
 import orbax.checkpoint as ocp
@@ -19,6 +21,10 @@ from anofjax.data import scaling
 
 class ConfigMismatchError(ValueError):
   """The workdir holds a checkpoint trained with another config."""
+
+
+class CheckpointError(RuntimeError):
+  """No intact checkpoint in the workdir; the message lists each damaged step and its error."""
 
 
 def manager(workdir: str, save_every: int, keep: int = 2) -> ocp.CheckpointManager:
@@ -41,9 +47,76 @@ def restore_state(mngr: ocp.CheckpointManager, step: int, abstract_state):
   return mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
 
 
-# Settings that cannot change what is trained (the simulator's output does not depend on its
-# process count), so a workdir may be resumed with another value.
-NOT_DEFINING = ("data.workers",)
+def _short(e: Exception) -> str:
+  text = " ".join(str(e).split())
+  return f"{type(e).__name__}: {text[:160]}{'...' if len(text) > 160 else ''}"
+
+
+def restore_newest_intact(mngr: ocp.CheckpointManager, workdir: str, restore):
+  """(step, restore(step), damaged steps) for the newest step that `restore` reads without error.
+
+  A step written by a killed process, a full disk or a bad copy (truncated JSON, a missing TensorStore
+  file) is skipped with a warning naming it; none intact is a CheckpointError. No step: (None, None, []).
+  """
+  damaged = []
+  for step in sorted(mngr.all_steps(), reverse=True):
+    try:
+      out = restore(step)
+    except ConfigMismatchError:  # readable, but of another config: not damage
+      raise
+    except Exception as e:  # noqa: BLE001  (any failure to read a step means that step is unusable)
+      damaged.append((step, e))
+      continue
+    steps = [s for s, _ in damaged]
+    if damaged:
+      errors = "; ".join(f"{s}: {_short(e)}" for s, e in damaged)
+      warnings.warn(f"{workdir}: checkpoint step(s) {steps} are damaged ({errors}); using step {step}", stacklevel=2)
+    return step, out, steps
+  if damaged:
+    errors = "; ".join(f"step {s}: {_short(e)}" for s, e in damaged)
+    raise CheckpointError(f"{workdir}: every checkpoint is damaged ({errors}); train again with a fresh --workdir")
+  return None, None, []
+
+
+def set_aside(workdir: str, steps) -> None:
+  """Move damaged step folders to workdir/checkpoints-damaged/, where a resumed run will not write."""
+  dest = os.path.join(workdir, "checkpoints-damaged")
+  os.makedirs(dest, exist_ok=True)
+  for step in steps:
+    target = os.path.join(dest, str(step))
+    k = 1
+    while os.path.exists(target):
+      target, k = os.path.join(dest, f"{step}.{k}"), k + 1
+    shutil.move(os.path.join(workdir, "checkpoints", str(step)), target)
+
+
+def resume(workdir: str, save_every: int, state, config: dict):
+  """(manager, meta or None, state) to train on from the workdir's newest intact checkpoint.
+
+  config: the run's defining config; a checkpoint of another one is a ConfigMismatchError (checked
+  before its state is read, whose shapes may differ). Damaged newer steps are set aside (with a
+  warning naming them), so that training writes those steps anew instead of being refused by orbax
+  for steps that already exist.
+  """
+  mngr = manager(workdir, save_every)
+
+  def restore(step):
+    meta = restore_meta(mngr, step)
+    check_same_config(meta["config"], config, workdir)
+    return meta, restore_state(mngr, step, state)
+
+  step, out, damaged = restore_newest_intact(mngr, workdir, restore)
+  if damaged:
+    mngr.close()
+    set_aside(workdir, damaged)
+    mngr = manager(workdir, save_every)
+  return (mngr, None, state) if step is None else (mngr, *out)
+
+
+# Settings that cannot change what is trained (the simulator's output does not depend on its process
+# count; logging and checkpoint intervals do not touch the parameters), so a workdir may be resumed
+# with another value.
+NOT_DEFINING = ("data.workers", "train.log_every", "train.save_every")
 
 
 def check_same_config(saved: dict, current: dict, workdir: str) -> None:
@@ -67,23 +140,33 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
 
 
 def restore_for_inference(workdir: str) -> dict:
-  """{"model", "params", "meta", "step"} from the latest checkpoint: the Model rebuilt from its stored
-  spec, and its EMA params (single-device arrays) with the scaling constants (numpy) as a plain pytree."""
-  mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, "checkpoints")),
-                               item_handlers={"state": ocp.StandardCheckpointHandler(),
-                                              "meta": ocp.JsonCheckpointHandler()})
-  step = mngr.latest_step()
-  if step is None:
-    raise FileNotFoundError(f"{workdir}: no checkpoint found under {workdir}/checkpoints; train first")
-  meta = restore_meta(mngr, step)
+  """{"model", "params", "meta", "step"} from the newest intact checkpoint: the Model rebuilt from its
+  stored spec, and its EMA params (single-device arrays) with the scaling constants (numpy) as a plain
+  pytree. Reads only: a workdir without checkpoints is an error, not an empty checkpoints/ folder."""
+  path = os.path.abspath(os.path.join(workdir, "checkpoints"))
+  if not os.path.isdir(path):
+    what = "does not exist" if not os.path.exists(workdir) else "holds no checkpoints/ folder"
+    raise FileNotFoundError(f"{workdir} {what}: no checkpoint to restore; train first (python train.py "
+                            f"--config ... --workdir {workdir}) or pass the workdir a training run wrote")
+  mngr = ocp.CheckpointManager(path, item_handlers={"state": ocp.StandardCheckpointHandler(),
+                                                    "meta": ocp.JsonCheckpointHandler()})
   # Onto this process's default device, whatever mesh the run was trained on (8 devices, another host):
   # inference then needs no mesh, and a jitted step sees the same placement on every call.
-  tree = mngr.item_metadata(step)["state"]
-  tree = getattr(tree, "tree", tree)
   dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-  target = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev), tree,
-                        is_leaf=lambda x: hasattr(x, "shape") and hasattr(x, "dtype"))
-  state = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
+
+  def restore(step):
+    meta = restore_meta(mngr, step)
+    tree = mngr.item_metadata(step)["state"]
+    tree = getattr(tree, "tree", tree)
+    target = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev), tree,
+                          is_leaf=lambda x: hasattr(x, "shape") and hasattr(x, "dtype"))
+    state = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
+    return meta, state
+
+  step, out, _ = restore_newest_intact(mngr, workdir, restore)
   mngr.close()
+  if step is None:
+    raise FileNotFoundError(f"{workdir}: no checkpoint found under {path}; train first")
+  meta, state = out
   params = {"net": state["ema_params"], "scaler": scaling.from_json(meta["scaler"])}
   return dict(model=methods.from_spec(meta["spec"]), params=params, meta=meta, step=step)

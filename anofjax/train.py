@@ -7,8 +7,11 @@ exactly the batches and noise of an uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 
 import flax
@@ -82,6 +85,40 @@ def defining_config(config: ml_collections.ConfigDict) -> dict:
   return {k: c[k] for k in ("data", "model", "diffusion", "train")}
 
 
+class Interrupted(KeyboardInterrupt):
+  """Training stopped on Ctrl-C after a completed step, which is saved: the same command resumes."""
+
+  def __init__(self, workdir: str, step: int):
+    super().__init__(f"training interrupted after step {step}; checkpoint {step} is saved in {workdir}: run "
+                     "the same command to resume")
+    self.workdir, self.step = workdir, step
+
+
+@contextlib.contextmanager
+def _deferred_interrupt():
+  """{"hit": bool} set by a Ctrl-C, which the loop honours after the step in flight: the step donates
+  the state, so an interrupt inside it would leave no intact state to save. A second Ctrl-C stops at once."""
+  flag = {"hit": False}
+  if threading.current_thread() is not threading.main_thread():
+    yield flag
+    return
+  old = signal.getsignal(signal.SIGINT)
+  if old is signal.SIG_IGN:  # started in the background with interrupts ignored: keep it so
+    yield flag
+    return
+
+  def handler(signum, frame):
+    if flag["hit"]:
+      raise KeyboardInterrupt
+    flag["hit"] = True
+
+  signal.signal(signal.SIGINT, handler)
+  try:
+    yield flag
+  finally:
+    signal.signal(signal.SIGINT, old)
+
+
 def _log(workdir: str, record: dict) -> None:
   if jax.process_index():  # multi-host: one process writes
     return
@@ -110,11 +147,7 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
   meta = dict(spec=model.spec, config=defining_config(config), scaler=scaling.to_json(scaler))
   os.makedirs(workdir, exist_ok=True)
-  mngr = checkpoint.manager(workdir, tc.save_every)
-  latest = mngr.latest_step()
-  if latest is not None:
-    checkpoint.check_same_config(checkpoint.restore_meta(mngr, latest)["config"], meta["config"], workdir)
-    state = checkpoint.restore_state(mngr, latest, state)
+  mngr, _, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
   start = int(state.step)
   # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
   step_fn = sharding.jit_train_step(
@@ -122,25 +155,29 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   host = {k: getattr(train_w, k) for k in ("force", "state", "cond")}
   bar = tqdm.tqdm(range(start, tc.steps), initial=start, total=tc.steps, desc="train", disable=not progress)
   t0, losses = time.perf_counter(), []
-  for step in bar:
-    idx = batch_indices(tc.seed, step, len(train_w), tc.batch_size)
-    state, loss = step_fn(state, sharding.shard_batch(mesh, {k: v[idx] for k, v in host.items()}))
-    losses.append(loss)
-    done = step + 1
-    if done % tc.log_every == 0 or done == tc.steps:
-      mean_loss = float(jnp.mean(jnp.stack(losses)))
-      if not np.isfinite(mean_loss):
-        raise FloatingPointError(f"training loss became {mean_loss} at step {done}; lower train.learning_rate")
-      rate = len(losses) / (time.perf_counter() - t0)
-      bar.set_postfix(loss=f"{mean_loss:.4f}")
-      _log(workdir, dict(step=done, loss=mean_loss, steps_per_s=rate))
-      t0, losses = time.perf_counter(), []
-    if done % tc.save_every == 0:
-      checkpoint.save(mngr, done, state, meta)
-    if stop_after is not None and done >= stop_after:
-      mngr.wait_until_finished()
-      mngr.close()
-      return model, state, scaler
+  with _deferred_interrupt() as interrupt:
+    for step in bar:
+      idx = batch_indices(tc.seed, step, len(train_w), tc.batch_size)
+      state, loss = step_fn(state, sharding.shard_batch(mesh, {k: v[idx] for k, v in host.items()}))
+      losses.append(loss)
+      done = step + 1
+      if done % tc.log_every == 0 or done == tc.steps:
+        mean_loss = float(jnp.mean(jnp.stack(losses)))
+        if not np.isfinite(mean_loss):
+          raise FloatingPointError(f"training loss became {mean_loss} at step {done}; lower train.learning_rate")
+        rate = len(losses) / (time.perf_counter() - t0)
+        bar.set_postfix(loss=f"{mean_loss:.4f}")
+        _log(workdir, dict(step=done, loss=mean_loss, steps_per_s=rate))
+        t0, losses = time.perf_counter(), []
+      if done % tc.save_every == 0 or interrupt["hit"]:
+        checkpoint.save(mngr, done, state, meta, force=interrupt["hit"])
+      if interrupt["hit"] or (stop_after is not None and done >= stop_after):
+        bar.close()
+        mngr.wait_until_finished()
+        mngr.close()
+        if interrupt["hit"]:
+          raise Interrupted(workdir, done)
+        return model, state, scaler
   if mngr.latest_step() != tc.steps:
     checkpoint.save(mngr, tc.steps, state, meta, force=True)
   mngr.wait_until_finished()
@@ -150,9 +187,10 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, progress: bool = True) -> dict:
   """Load data, fit the configured detector (or resume), evaluate it; write and return eval.json."""
-  from anofjax import detectors, evaluation  # noqa: F401  (detectors imports this module)
+  from anofjax import config_validation, detectors, evaluation  # noqa: F401  (detectors imports this module)
   from anofjax.data import loading
 
+  config_validation.validate(config)
   splits = loading.load_splits(config.data, progress=progress)
   detector = detectors.fit(config, workdir, splits, progress=progress)
   return evaluation.evaluate_and_write(config, workdir, detector, splits, progress=progress)

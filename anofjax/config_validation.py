@@ -1,0 +1,96 @@
+"""Check a run's config before any work starts: a wrong value is an error that names the key, its value
+and the allowed range, instead of a crash minutes later with a misleading message (a zero batch that
+"diverges", a zero window that "has no labelled anomaly") or a run that exits 0 having trained nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import ml_collections
+
+
+class ConfigError(ValueError):
+  """A config value is out of its allowed range; the message names the key and the range."""
+
+
+def _get(config, key: str):
+  node = config
+  for part in key.split("."):
+    if part not in node:
+      return None
+    node = node[part]
+  return node
+
+
+def _number(key: str, v, lo=None, hi=None, lo_open=False, hi_open=False, integer=False) -> None:
+  what = "an integer" if integer else "a number"
+  if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not float(v).is_integer()):
+    raise ConfigError(f"config.{key} = {v!r}: must be {what}")
+  if not math.isfinite(v):
+    raise ConfigError(f"config.{key} = {v!r}: must be finite")
+  too_low = lo is not None and (v <= lo if lo_open else v < lo)
+  too_high = hi is not None and (v >= hi if hi_open else v > hi)
+  if too_low or too_high:
+    if lo is not None and hi is not None:
+      allowed = f"lie in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    elif lo is not None:
+      allowed = f"be {'>' if lo_open else '>='} {lo}"
+    else:
+      allowed = f"be {'<' if hi_open else '<='} {hi}"
+    raise ConfigError(f"config.{key} = {v!r}: must {allowed}; pass --config.{key}=VALUE")
+
+
+# key -> range; a key missing from a config (e.g. diffusion settings of a baseline) is not checked.
+INTEGERS_AT_LEAST = {
+    "data.window": 2, "data.stride": 1, "data.n_train": 0, "data.n_calibration": 0, "data.n_test": 0,
+    "train.steps": 1, "train.batch_size": 1, "train.warmup_steps": 0, "train.save_every": 1,
+    "train.log_every": 1, "diffusion.num_steps": 2, "eval.batch_size": 1, "eval.score_chunk": 0,
+    "eval.iterative_windows": 0, "parallel.devices": 0,
+}
+
+
+def validate(config: ml_collections.ConfigDict) -> None:
+  """Raise ConfigError for the first out-of-range value of `config`."""
+  for key, lo in INTEGERS_AT_LEAST.items():
+    v = _get(config, key)
+    if v is not None:
+      _number(key, v, lo=lo, integer=True)
+  checks = {
+      "data.anomalous_fraction": dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+      "data.rate_hz": dict(lo=0.0, lo_open=True),
+      "train.learning_rate": dict(lo=0.0, lo_open=True),
+      "train.weight_decay": dict(lo=0.0),
+      "train.grad_clip": dict(lo=0.0, lo_open=True),
+      "train.ema_decay": dict(lo=0.0, hi=1.0, hi_open=True),
+      "eval.k_std": dict(lo=0.0),
+      "eval.iterative_clip": dict(lo=0.0),
+  }
+  for key, rng in checks.items():
+    v = _get(config, key)
+    if v is not None:
+      _number(key, v, **rng)
+  episodes = _get(config, "data.episodes")
+  if episodes is not None and _get(config, "data.source") == "sim":
+    for split in ("train", "calibration", "test"):
+      sizes = tuple(episodes[split])
+      if len(sizes) != 2 or any(isinstance(n, bool) or not isinstance(n, int) or n < 0 for n in sizes):
+        raise ConfigError(f"config.data.episodes.{split} = {sizes!r}: must be (normal, anomalous), two "
+                          "integers >= 0")
+    if sum(episodes["test"]) and not episodes["test"][1]:
+      raise ConfigError(f"config.data.episodes.test = {tuple(episodes['test'])!r}: the test split needs "
+                        "anomalous episodes (the second number >= 1)")
+  num_steps = _get(config, "diffusion.num_steps")
+  timesteps = _get(config, "eval.timesteps")
+  if timesteps is not None:
+    ts = tuple(timesteps)
+    hi = num_steps if num_steps is not None else None
+    if not ts or any(isinstance(t, bool) or not isinstance(t, int) or t < 1 or (hi and t > hi) for t in ts):
+      raise ConfigError(f"config.eval.timesteps = {ts!r}: must be a non-empty tuple of integers in "
+                        f"1..{hi if hi else 'diffusion.num_steps'}")
+  start = _get(config, "eval.iterative_start")
+  if start is not None and num_steps is not None:
+    _number("eval.iterative_start", start, lo=1, hi=num_steps, integer=True)
+  dtype = _get(config, "eval.score_dtype")
+  if dtype is not None and dtype not in ("float32", "bfloat16"):
+    raise ConfigError(f"config.eval.score_dtype = {dtype!r}: must be 'float32' or 'bfloat16'")
