@@ -36,8 +36,19 @@ def check_length(length: int, levels: int, method: str) -> None:
                      f"({levels} halving levels); change data.window or the 'features' hp")
 
 
+# Soft ceiling of the encoder's posterior log-variance (sigma_z <= ~7, well above the prior's 1 that
+# the KL pulls towards). Unbounded, a window far outside the training range (a channel at -1383 in
+# scaled units on nut) drove it to ~100, exp(0.5 * 100) * noise overflowed the decoder and the
+# window's score became NaN.
+MAX_POSTERIOR_LOG_VAR = 4.0
+
+
 def bounded_log_var(raw: jnp.ndarray) -> jnp.ndarray:
   return MIN_LOG_VAR + nn.softplus(raw - MIN_LOG_VAR)
+
+
+def bounded_posterior_log_var(raw: jnp.ndarray) -> jnp.ndarray:
+  return MAX_POSTERIOR_LOG_VAR - nn.softplus(MAX_POSTERIOR_LOG_VAR - raw)
 
 
 def gaussian_nll(x, mean, log_var) -> jnp.ndarray:
@@ -165,7 +176,8 @@ def reconstruction_model(name: str, spec: dict, net: nn.Module, length: int, cha
 
 def gaussian_vae_model(name: str, spec: dict, net: nn.Module, length: int, channels: int,
                        kl_weight: float, n_samples: int) -> Model:
-  """A VAE Model with q(z|x) = N(mu_z, diag exp(log_var_z)), p(z) = N(0, I), p(x|z) diagonal Gaussian.
+  """A VAE Model with q(z|x) = N(mu_z, diag exp(log_var_z)) (log_var_z softly bounded above, see
+  MAX_POSTERIOR_LOG_VAR), p(z) = N(0, I), p(x|z) diagonal Gaussian.
 
   loss: negative ELBO (one reparameterised sample, KL scaled by `kl_weight`) per window element, i.e.
     divided by L*C so its scale does not depend on the window size.
@@ -180,7 +192,8 @@ def gaussian_vae_model(name: str, spec: dict, net: nn.Module, length: int, chann
     return net.init(key, jnp.zeros((1, length, channels)))["params"]
 
   def encode(params, x):
-    return net.apply({"params": params}, x, method=net.encode)
+    mu, lv = net.apply({"params": params}, x, method=net.encode)
+    return mu, bounded_posterior_log_var(lv)
 
   def decode(params, z):
     return net.apply({"params": params}, z, method=net.decode)
