@@ -9,7 +9,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from anofjax import config_validation, detectors, evaluation, sharding
-from anofjax.data import loading
+from anofjax import sources
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", None, "The config the workdir was trained with.", lock_config=True)
@@ -24,7 +24,7 @@ def main(argv):
   config_validation.validate(config)
   sharding.initialize_distributed(config.parallel)
   detector = detectors.restore(config, workdir)
-  splits = loading.load_splits(config.data)
+  splits = sources.load_splits(config.data)
   evaluation.evaluate_and_write(config, workdir, detector, splits)
   print(f"wrote {os.path.join(workdir, 'eval.json')}")
 

@@ -5,7 +5,7 @@ import sys
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from anofjax import sharding
+from anofjax import experiment, sharding
 from anofjax import train as train_lib
 
 FLAGS = flags.FLAGS
@@ -24,7 +24,7 @@ def main(argv):
   workdir = FLAGS.workdir or default_workdir(config)
   print(f"workdir: {workdir}", flush=True)
   try:
-    train_lib.train_and_evaluate(config, workdir)
+    experiment.train_and_evaluate(config, workdir)
   except KeyboardInterrupt as e:  # Ctrl-C: one line, not a traceback per thread
     print(f"\n{e if isinstance(e, train_lib.Interrupted) else 'interrupted'}", file=sys.stderr, flush=True)
     sys.exit(130)

@@ -1,8 +1,9 @@
 """Checkpoints with orbax `CheckpointManager`: train state + the JSON that says what was trained.
 
-The state item holds params, EMA params and optimiser state; the JSON item holds the model spec, the
-scaling constants, the eval settings and the config sections that define the result, so a workdir can be restored for inference without the config that made it, and a workdir
-made by another config is refused instead of silently resumed.
+Storage only: the state item holds params, EMA params and optimiser state; the JSON item holds the
+model spec, the scaling constants and the config sections that define the result, so a workdir can be
+restored without the config that made it (anofjax/inference.py rebuilds the scorer from it), and a
+workdir made by another config is refused instead of silently resumed. Nothing here knows a method.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import warnings
 import jax
 import orbax.checkpoint as ocp
 
-from anofjax import methods
 from anofjax.data import scaling
 
 
@@ -139,10 +139,10 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
         "Use a fresh --workdir, or the config that made it.")
 
 
-def restore_for_inference(workdir: str) -> dict:
-  """{"model", "params", "meta", "step"} from the newest intact checkpoint: the Model rebuilt from its
-  stored spec, and its EMA params (single-device arrays) with the scaling constants (numpy) as a plain
-  pytree. Reads only: a workdir without checkpoints is an error, not an empty checkpoints/ folder."""
+def restore(workdir: str) -> dict:
+  """{"params", "meta", "step"} from the newest intact checkpoint: the EMA params (single-device arrays)
+  with the scaling constants (numpy) as a plain pytree, and the stored JSON (spec, config, scaler).
+  Reads only: a workdir without checkpoints is an error, not an empty checkpoints/ folder."""
   path = os.path.abspath(os.path.join(workdir, "checkpoints"))
   if not os.path.isdir(path):
     what = "does not exist" if not os.path.exists(workdir) else "holds no checkpoints/ folder"
@@ -169,4 +169,4 @@ def restore_for_inference(workdir: str) -> dict:
     raise FileNotFoundError(f"{workdir}: no checkpoint found under {path}; train first")
   meta, state = out
   params = {"net": state["ema_params"], "scaler": scaling.from_json(meta["scaler"])}
-  return dict(model=methods.from_spec(meta["spec"]), params=params, meta=meta, step=step)
+  return dict(params=params, meta=meta, step=step)

@@ -31,8 +31,11 @@ METRICS = ("F1_c", "F1_best", "AUROC")
 
 
 def get_config(method: str, task: str, variant: str = ""):
-  sys.path.insert(0, os.getcwd())  # configs/ live at the repository root
-  from configs import base
+  try:  # configs/ live at the repository root, which `python -m` puts on the path when run from there
+    from configs import base
+  except ModuleNotFoundError as e:
+    raise SystemExit("python -m anofjax.compare reads the repository's configs/: run it from the repository "
+                     f"root (the current directory is {os.getcwd()})") from e
 
   if method in ("anofdiff", "ablation"):
     arg = ",".join(a for a in (variant, "ablation" if method == "ablation" else "") if a)
@@ -54,7 +57,7 @@ def _set(config, assignments) -> None:
 
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
             overrides=(), finished_only: bool = False) -> list[dict]:
-  from anofjax import train as train_lib
+  from anofjax import experiment
 
   wd = os.path.join(root, method, task, f"seed{seed}")
   path = os.path.join(wd, "eval.json")
@@ -71,7 +74,7 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   config.eval.default_only = method not in ("anofdiff", "ablation")
   _set(config, overrides)
   config.lock()
-  return train_lib.train_and_evaluate(config, wd, progress=progress)["rows"]
+  return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
 
 
 def row_label(r: dict) -> str | None:
@@ -127,7 +130,7 @@ def write_tables(agg: dict, tasks, out: str) -> str:
 def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 32, repeats: int = 5) -> dict:
   """Median seconds per batch of `batch` windows for each timed scorer, restored from the seed-0 runs."""
   from anofjax import detectors
-  from anofjax.data import loading
+  from anofjax import sources
 
   timed = [("anomaly_transformer", None, "Anomaly Transformer"), ("imdiffusion", None, "ImDiffusion"),
            ("anofdiff", "iterative", "AnoF-Diff (iterative)"), ("anofdiff", "parallel", "AnoF-Diff (parallel)")]
@@ -142,11 +145,11 @@ def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 3
     config.unlock()
     _set(config, overrides)
     config.lock()
-    splits = splits or loading.load_splits(config.data, progress=False)
+    splits = splits or sources.load_splits(config.data, progress=False)
     det = detectors.restore(config, wd)
     name = scorer or det.scorers[0]
     w = splits["test"].take(np.arange(batch))
-    win = {"force": w.force, "state": w.state, "cond": w.cond}
+    win = w.roles()
     det.score(win, name, jax.random.PRNGKey(0), batch)  # compile
     times = []
     for i in range(repeats):

@@ -16,7 +16,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import checkpoint, scoring, sharding
+from anofjax import checkpoint, inference, methods, scoring, sharding
 from anofjax import train as train_lib
 from anofjax.data import scaling
 from anofjax.methods.base import Model
@@ -59,10 +59,12 @@ class NeuralDetector:
 
   @classmethod
   def restore(cls, config, workdir) -> "NeuralDetector":
-    """Latest checkpoint, checked against `config`; scorers use the config's (current) eval settings."""
-    r = checkpoint.restore_for_inference(workdir)
-    checkpoint.check_same_config(r["meta"]["config"], train_lib.defining_config(config), workdir)
-    return cls(train_lib.build_model(config, r["meta"]["spec"]["dims"]), r["params"], _scoring_mesh(config))
+    """Newest intact checkpoint, checked against `config`; scorers use the config's (current) eval settings."""
+    mod = methods.module(config.model.method)
+    score = mod.score_from_config(config) if hasattr(mod, "score_from_config") else {}
+    s = inference.load(workdir, **score)
+    checkpoint.check_same_config(s.meta["config"], train_lib.defining_config(config), workdir)
+    return cls(s.model, s.params, _scoring_mesh(config))
 
 
 def _scoring_mesh(config):
@@ -105,7 +107,7 @@ class IForestDetector:
     hp = config.model
     forest = IsolationForest(n_estimators=hp.n_estimators, max_samples=hp.max_samples,
                              random_state=config.train.seed).fit(
-        cls.features(scaler, {"force": w.force, "state": w.state, "cond": w.cond}))
+        cls.features(scaler, w.roles()))
     os.makedirs(workdir, exist_ok=True)
     with open(path + ".tmp", "wb") as f:
       pickle.dump({"forest": forest, "scaler": scaler, "config": train_lib.defining_config(config)}, f)

@@ -12,10 +12,6 @@ import numpy as np
 from anofjax import metrics
 
 
-def _as_dict(w) -> dict:
-  return {"force": w.force, "state": w.state, "cond": w.cond}
-
-
 def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
   """Sorted indices of a fixed random subset of n out of n_all (all when n <= 0)."""
   if n <= 0 or n >= n_all:
@@ -58,8 +54,8 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
     if progress:
       print(f"scoring {len(cal)} calibration + {len(test)} test windows ({detector.name}, {name})", flush=True)
     k = jax.random.fold_in(key, i)
-    s_cal = detector.score(_as_dict(cal), name, jax.random.fold_in(k, 0), ec.batch_size)
-    s_test = detector.score(_as_dict(test), name, jax.random.fold_in(k, 1), ec.batch_size)
+    s_cal = detector.score(cal.roles(), name, jax.random.fold_in(k, 0), ec.batch_size)
+    s_test = detector.score(test.roles(), name, jax.random.fold_in(k, 1), ec.batch_size)
     m = metrics.detection_metrics(s_test, test.label, s_cal, ec.k_std)
     rows.append(dict(task=config.data.task, method=detector.name, scorer=name, **m,
                      n_calibration=len(cal), n_test=len(test), by_kind=by_kind(s_test, test.label, kinds)))

@@ -3,10 +3,10 @@ scaling constants, timesteps and threshold, in one file a robot-side process loa
 training code or configs (it needs only jax).
 
 File layout (a zip): `scorer.stablehlo` (jax.export serialisation) and `meta.json`, which holds the
-SHA-256 of the StableHLO (format "anofjax-scorer-v2"): `load_scorer` refuses a damaged file, which could
+SHA-256 of the StableHLO (format "anofjax-scorer-v2"): `load` refuses a damaged file, which could
 otherwise load and score NaN, and warns that a v1 file (no checksum) cannot be verified.
 
-python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams 1]
+python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams 1] [--timesteps 1 10 20]
 exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
 """
 
@@ -51,7 +51,7 @@ def export_scorer(score_fn, params, batch: int, length: int, dims: dict, path: s
     z.writestr("meta.json", json.dumps(info, indent=1))
 
 
-def load_scorer(path: str):
+def load(path: str):
   """(call, meta): call(force [B, L, Df], state [B, L, Ds], cond [B, Dc], key uint32[2]) -> scores [B].
 
   ValueError if the file is not a scorer file or its StableHLO does not match its checksum."""
@@ -81,22 +81,24 @@ def load_scorer(path: str):
   return call, meta
 
 
-def export_workdir(workdir: str, path: str, streams: int = 1) -> dict:
+def export_workdir(workdir: str, path: str, streams: int = 1, **score) -> dict:
   """Export the workdir's default scorer for batches of `streams` windows, with its calibrated
-  threshold (workdir/online.json), rule, K timesteps and scaling constants in the metadata."""
-  from anofjax import checkpoint, online_eval, scoring
+  threshold (workdir/online.json), rule, score settings (K timesteps, ...) and scaling constants in the
+  metadata. score: settings for `inference.load` (e.g. timesteps=(1, 10, 20)); default the method's."""
+  from anofjax import inference, online_eval
   from anofjax.data import scaling
 
   _check_streams(streams)
   calib = online_eval.load_threshold(workdir)
-  restored = checkpoint.restore_for_inference(workdir)
-  model = restored["model"]
-  spec, scorer = model.spec, next(iter(model.scorers))
-  fn = scoring.raw_score_fn(model.scorers[scorer], spec["length"], spec["dims"])
+  s = inference.load(workdir, **score)
+  if s.threshold is None:
+    raise ValueError(f"{workdir}: online.json's threshold was calibrated with score settings "
+                     f"{inference.calibration_score(calib, s.meta)}, not {s.score}; calibrate with these "
+                     "settings first (python -m anofjax.online_eval) or export with the calibrated ones")
   meta = dict(threshold=calib["threshold"], rule=calib["rule"], calibration_runs=calib["calibration_runs"],
-              scorer=scorer, timesteps=list(spec["hp"].get("timesteps", [])), method=spec["method"],
-              step=restored["step"], scaler=scaling.to_json(restored["params"]["scaler"]))
-  export_scorer(fn, restored["params"], streams, spec["length"], spec["dims"], path, meta)
+              scorer=s.name, timesteps=list(s.score.get("timesteps", [])), score=s.score,
+              method=s.meta["spec"]["method"], step=s.step, scaler=scaling.to_json(s.params["scaler"]))
+  export_scorer(s.fn, s.params, streams, s.length, s.dims, path, meta)
   return meta
 
 
@@ -106,8 +108,11 @@ def main(argv=None) -> None:
   ap.add_argument("--out", required=True)
   ap.add_argument("--streams", type=cli_args.at_least_one, default=1,
                   help="windows per call (robots scored together)")
+  ap.add_argument("--timesteps", type=int, nargs="+", default=None,
+                  help="AnoF-Diff's K noise levels, e.g. --timesteps 1 10 20 (default: the method's)")
   args = ap.parse_args(argv)
-  meta = export_workdir(args.workdir, args.out, args.streams)
+  score = {} if args.timesteps is None else {"timesteps": tuple(args.timesteps)}
+  meta = export_workdir(args.workdir, args.out, args.streams, **score)
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 
 

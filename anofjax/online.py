@@ -51,7 +51,7 @@ def push(buf: Buffer, force, state, cond, active) -> Buffer:
 def make_step(score_fn):
   """step(params, buf, force, state, cond, active, key, i) -> (buf, scores [S], ready [S]), jitted.
 
-  score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.scoring.load_scorer).
+  score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.load_scorer).
   The window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in
   call would cost a dispatch per sample). The buffer is donated: the robot loop holds one copy of it.
   """

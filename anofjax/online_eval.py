@@ -28,10 +28,10 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from anofjax import checkpoint, cli_args, online, scoring
+from anofjax import cli_args, inference, online
 
 RULES = ("max", "mean_std", "quantile")
-ONLINE_FILE = "online.json"
+ONLINE_FILE = inference.THRESHOLD_FILE
 
 
 def make_episode_scorer(score_fn):
@@ -95,8 +95,10 @@ def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], tau
 
 
 def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
-        seed: int = 0, batch: int = 256, progress: bool = True) -> dict:
-  from anofjax.data import loading  # the edge that reads episodes
+        seed: int = 0, batch: int = 256, progress: bool = True, **score) -> dict:
+  """Calibrate tau on `runs` normal calibration episodes, stream the test episodes, write online.json.
+  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's K = 10)."""
+  from anofjax import sources  # the edge that reads episodes
 
   if rule not in RULES:
     raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
@@ -104,47 +106,44 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
     raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
   if int(batch) != batch or batch < 1:
     raise ValueError(f"batch must be >= 1, got {batch} (windows scored per call)")
-  restored = checkpoint.restore_for_inference(workdir)
-  model, meta = restored["model"], restored["meta"]
-  spec = model.spec
-  scorer_name = next(iter(model.scorers))
-  fn = scoring.raw_score_fn(model.scorers[scorer_name], spec["length"], spec["dims"])
-  scorer = make_episode_scorer(fn)
-  eps = loading.load_episodes(ml_collections.ConfigDict(meta["config"]["data"]), progress=progress)
+  restored = inference.load(workdir, **score)
+  length = restored.length
+  scorer = make_episode_scorer(restored.fn)
+  eps = sources.load_episodes(ml_collections.ConfigDict(restored.meta["config"]["data"]), progress=progress)
   normal = np.flatnonzero(eps["calibration"].episode_kind == "normal")
   if len(normal) < runs:
     raise ValueError(f"{workdir}: --runs {runs} but the calibration split has {len(normal)} normal episodes")
   key = jax.random.PRNGKey(seed)
-  score = lambda ep: episode_scores(scorer, restored["params"], ep, spec["length"], key, batch)
-  cal = [score(eps["calibration"].episode(int(i))) for i in normal[:runs]]
-  taus = thresholds(cal, spec["length"], k_std, false_alarm_rate)
+  score_of = lambda ep: episode_scores(scorer, restored.params, ep, length, key, batch)
+  cal = [score_of(eps["calibration"].episode(int(i))) for i in normal[:runs]]
+  taus = thresholds(cal, length, k_std, false_alarm_rate)
   test = eps["test"]
   test_scores, labels = [], []
   for i in range(test.num_episodes):
     if progress:
       print(f"\rstreaming test episode {i + 1}/{test.num_episodes}", end="", flush=True)
     ep = test.episode(i)
-    test_scores.append(score(ep))
+    test_scores.append(score_of(ep))
     labels.append(ep["label"])
   if progress:
     print()
   result = dict(threshold=taus[rule], rule=rule, calibration_runs=runs, k_std=k_std,
-                false_alarm_rate=false_alarm_rate, scorer=scorer_name, seed=seed, step=restored["step"],
+                false_alarm_rate=false_alarm_rate, scorer=restored.name, score=restored.score, seed=seed,
+                step=restored.step,
                 rate_hz=test.meta["rate_hz"], task=test.meta["task"],
-                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], spec["length"]))
-  with open(os.path.join(workdir, ONLINE_FILE), "w") as f:
+                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], length))
+  with open(os.path.join(workdir, inference.THRESHOLD_FILE), "w") as f:
     json.dump(result, f, indent=1)
   return result
 
 
 def load_threshold(workdir: str) -> dict:
   """The calibrated threshold a workdir carries: {"threshold", "rule", "calibration_runs", ...}."""
-  path = os.path.join(workdir, ONLINE_FILE)
-  if not os.path.exists(path):
-    raise FileNotFoundError(f"{path} not found: calibrate first with python -m anofjax.online_eval "
-                            f"--workdir {workdir}")
-  with open(path) as f:
-    return json.load(f)
+  calib = inference.read_calibration(workdir)
+  if calib is None:
+    raise FileNotFoundError(f"{os.path.join(workdir, ONLINE_FILE)} not found: calibrate first with python -m "
+                            f"anofjax.online_eval --workdir {workdir}")
+  return calib
 
 
 def main(argv=None) -> None:

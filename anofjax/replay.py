@@ -1,6 +1,8 @@
 """Replay an episode through the streaming detector and draw it (the picture of the paper's video).
 
-python -m anofjax.replay --workdir runs/socket --task socket --episode 25 --out docs/replay-socket.png
+python -m anofjax.replay --workdir runs/socket --episode 25 --out docs/replay-socket.png
+
+The episodes come from the workdir's own data config (simulated, CSV or a shipped dataset).
 
 Threshold: the one `python -m anofjax.online_eval` saved in the workdir (online.json) if there is one;
 otherwise, or with `--rule`, calibrated here: by default the paper's online rule, the maximum score
@@ -19,8 +21,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anofjax import checkpoint, online, online_eval, scoring  # noqa: E402
-from anofjax.data import simulated  # noqa: E402
+import ml_collections  # noqa: E402
+
+from anofjax import inference, online, online_eval  # noqa: E402
+from anofjax import sources  # noqa: E402
 
 
 def stream_episode(det: online.StreamingDetector, ep: dict) -> np.ndarray:
@@ -37,22 +41,19 @@ def stream_episode(det: online.StreamingDetector, ep: dict) -> np.ndarray:
 def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("--workdir", required=True)
-  ap.add_argument("--task", required=True)
   ap.add_argument("--episode", type=int, default=None, help="test episode index (default: first anomalous)")
   ap.add_argument("--calibration-runs", type=int, default=3)
   ap.add_argument("--rule", default=None, choices=["max", "mean_std", "quantile"],
                   help="calibrate here with this rule instead of using the workdir's online.json")
-  ap.add_argument("--seed", type=int, default=0)
+  ap.add_argument("--seed", type=int, default=0, help="streaming noise key")
   ap.add_argument("--out", required=True)
   args = ap.parse_args(argv)
-  restored = checkpoint.restore_for_inference(args.workdir)  # one restore: scorer, params, sizes
-  spec = restored["model"].spec
-  length, dims = spec["length"], spec["dims"]
-  fn = scoring.raw_score_fn(next(iter(restored["model"].scorers.values())), length, dims)
-  params = restored["params"]
-  eps = simulated.load(args.task, seed=args.seed)
+  restored = inference.load(args.workdir)  # one restore: scorer, params, sizes
+  length, dims, fn, params = restored.length, restored.dims, restored.fn, restored.params
+  eps = sources.load_episodes(ml_collections.ConfigDict(restored.meta["config"]["data"]), progress=False)
+  task = restored.meta["config"]["data"]["task"]
   offline = json.load(open(f"{args.workdir}/eval.json"))["rows"][0]  # its threshold is drawn too
-  det = online.StreamingDetector(fn, params, length, dims, threshold=np.inf)
+  det = online.StreamingDetector(fn, params, length, dims, threshold=np.inf, seed=args.seed)
   if args.rule is None and os.path.exists(os.path.join(args.workdir, online_eval.ONLINE_FILE)):
     saved = online_eval.load_threshold(args.workdir)
     tau, rule, runs = saved["threshold"], saved["rule"], saved["calibration_runs"]
@@ -84,7 +85,7 @@ def main(argv=None) -> None:
   ax[1].set_ylabel("Nm")
   ax[2].set_ylabel("score")
   ax[2].set_xlabel("time (s)")
-  ax[0].set_title(f"{args.task}: test episode {i} ({test.episode_kind[i]}), anomaly shaded, first alarm = red line")
+  ax[0].set_title(f"{task}: test episode {i} ({test.episode_kind[i]}), anomaly shaded, first alarm = red line")
   fig.tight_layout()
   fig.savefig(args.out, dpi=90)
   m = online.episode_metrics(alarm, ep["label"], test.meta["rate_hz"])

@@ -6,7 +6,7 @@ raw windows in (force [N, L, Df], state [N, L, Ds], cond [N, Dc]), the scaling c
 one-step denoisings into one batched network call inside one jit-compiled function.
 
 Scorers of every method work on scaled batches (see anofjax/methods/base.py); `raw_score_fn` wraps
-one into the raw-window form that other pipelines call.
+one into the raw-window form that other pipelines call (anofjax/inference.py restores one from a workdir).
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def describe_nonfinite(windows: dict, bad) -> str:
 
 
 # Windows per network call inside the parallel scorer (x K rows each): on the project's CPU as fast
-# as or faster than one call for all windows at every batch size measured (bench/NOTES.md).
+# as or faster than one call for all windows at every batch size measured (docs/performance.md).
 DEFAULT_CHUNK = 32
 DTYPES = ("float32", "bfloat16")
 
@@ -112,7 +112,7 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
     function over equal chunks (0: all N at once). The noise is drawn for all N first, so scores do
     not depend on it.
   dtype: "bfloat16" runs the network in bfloat16 (params and inputs cast; the error and the norm in
-    float32); faster where the hardware has bfloat16 units, error measured in bench/NOTES.md.
+    float32); faster where the hardware has bfloat16 units, error measured in docs/performance.md.
   """
   if dtype not in DTYPES:
     raise ValueError(f"scoring dtype must be one of {DTYPES}, got {dtype!r}")
@@ -236,21 +236,3 @@ def bucketed(score_fn, buckets=(1, 8, 32, 128, 256)):
 
   fn.jitted = jitted
   return fn
-
-
-def load_scorer(workdir: str, scorer: str | None = None):
-  """(score_fn, params) of the latest checkpoint in `workdir`, for other JAX pipelines.
-
-  score_fn(params, windows, key) -> scores [N] is pure and jit/vmap-compatible; windows hold raw
-  force [N, L, Df], state [N, L, Ds], cond [N, Dc]; the scaling constants travel inside params.
-  scorer: which of the method's scorers (default: its first, e.g. AnoF-Diff's "parallel").
-  """
-  from anofjax import checkpoint  # disk access stays at the edge
-
-  restored = checkpoint.restore_for_inference(workdir)
-  model = restored["model"]
-  name = scorer or next(iter(model.scorers))
-  if name not in model.scorers:
-    raise ValueError(f"{workdir}: method {model.name!r} has scorers {list(model.scorers)}, not {name!r}")
-  spec = model.spec
-  return raw_score_fn(model.scorers[name], spec["length"], spec["dims"]), restored["params"]

@@ -1,4 +1,5 @@
-"""Training: train state, the jitted train step, and `train_and_evaluate(config, workdir)`.
+"""Training: train state, the jitted train step, and `train(config, workdir, splits)` (the experiment
+around it, data to eval.json, is anofjax/experiment.py).
 
 Randomness comes from fold_in(key, step) for the noise and from a numpy generator seeded by
 (seed, step) for the batch indices, so no RNG state has to be checkpointed and a resumed run sees
@@ -69,16 +70,6 @@ def batch_indices(seed: int, step: int, n: int, batch_size: int) -> np.ndarray:
   return np.random.default_rng([seed, step]).integers(0, n, batch_size)
 
 
-def build_model(config: ml_collections.ConfigDict, dims: dict) -> Model:
-  """The configured method's Model for windows with these channel dims."""
-  mod = methods.module(config.model.method)
-  if hasattr(mod, "hp_from_config"):
-    hp = mod.hp_from_config(config)
-  else:
-    hp = {k: v for k, v in config.model.to_dict().items() if k != "method"}
-  return methods.build(config.model.method, hp, dims, config.data.window)
-
-
 def defining_config(config: ml_collections.ConfigDict) -> dict:
   """The sections that determine the trained parameters (eval settings may change freely)."""
   c = json.loads(config.to_json())
@@ -138,7 +129,7 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   tc = config.train
   train_w = splits["train"]
   dims = {"force": train_w.force.shape[-1], "state": train_w.state.shape[-1], "cond": train_w.cond.shape[-1]}
-  model = build_model(config, dims)
+  model = methods.from_config(config, dims)
   tx = make_optimizer(tc)
   key = jax.random.PRNGKey(tc.seed)
   scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond)
@@ -183,14 +174,3 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   mngr.wait_until_finished()
   mngr.close()
   return model, state, scaler
-
-
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, progress: bool = True) -> dict:
-  """Load data, fit the configured detector (or resume), evaluate it; write and return eval.json."""
-  from anofjax import config_validation, detectors, evaluation  # noqa: F401  (detectors imports this module)
-  from anofjax.data import loading
-
-  config_validation.validate(config)
-  splits = loading.load_splits(config.data, progress=progress)
-  detector = detectors.fit(config, workdir, splits, progress=progress)
-  return evaluation.evaluate_and_write(config, workdir, detector, splits, progress=progress)

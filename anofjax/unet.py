@@ -51,7 +51,7 @@ class GroupNorm(nn.Module):
   Why not nn.GroupNorm: its statistics reduce over (L, channels of a group) of a reshaped array; on
   a CPU, GroupNorm was ~40% of the scorer's time. Here the sums run over L only (contiguous in C), the
   group sums are on tiny [B, C] arrays, and the result is one per-channel scale and shift that XLA
-  fuses with what follows (Mish, FiLM): the scorer 11-13% faster (bench/NOTES.md), same checkpoints.
+  fuses with what follows (Mish, FiLM): the scorer 11-13% faster (docs/performance.md), same checkpoints.
   """
 
   num_groups: int

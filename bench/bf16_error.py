@@ -17,9 +17,8 @@ import ml_collections
 import numpy as np
 
 import _util
-from anofjax import checkpoint, metrics, scoring
-from anofjax.data import loading
-from anofjax.methods import anofdiff
+from anofjax import inference, metrics, scoring
+from anofjax import sources
 
 
 def main() -> None:
@@ -28,24 +27,22 @@ def main() -> None:
   ap.add_argument("--windows", type=int, default=2000)
   ap.add_argument("--out", default=None, help="also write the JSON here")
   args = ap.parse_args()
-  restored = checkpoint.restore_for_inference(args.workdir)
-  spec = restored["model"].spec
-  if spec["method"] != "anofdiff":
-    raise SystemExit(f"{args.workdir} holds a {spec['method']} model; bfloat16 scoring is AnoF-Diff's")
-  hp = {k: v for k, v in spec["hp"].items() if k in anofdiff.DEFAULTS}
-  splits = loading.load_splits(ml_collections.ConfigDict(restored["meta"]["config"]["data"]), progress=False)
+  restored = {dtype: inference.load(args.workdir, score_dtype=dtype) for dtype in ("float32", "bfloat16")}
+  meta = restored["float32"].meta
+  if meta["spec"]["method"] != "anofdiff":
+    raise SystemExit(f"{args.workdir} holds a {meta['spec']['method']} model; bfloat16 scoring is AnoF-Diff's")
+  splits = sources.load_splits(ml_collections.ConfigDict(meta["config"]["data"]), progress=False)
   key = jax.random.PRNGKey(0)
   out = dict(machine=_util.machine(), workdir=args.workdir, windows=args.windows, rows={})
   scores, rng = {}, np.random.default_rng(0)
   idx = {k: np.sort(rng.choice(len(splits[k]), min(args.windows, len(splits[k])), replace=False))
          for k in ("calibration", "test")}  # a random subset: the splits are ordered by episode
   for dtype in ("float32", "bfloat16"):
-    model = anofdiff.build(dict(anofdiff.DEFAULTS, **dict(hp, score_dtype=dtype)), spec["dims"], spec["length"])
-    fn = jax.jit(scoring.raw_score_fn(model.scorers["parallel"], spec["length"], spec["dims"]))
+    fn = jax.jit(restored[dtype].fn)
     s = {}
     for name in ("calibration", "test"):
       w, i = splits[name], idx[name]
-      s[name] = scoring.score_batched(fn, restored["params"], {"force": w.force[i], "state": w.state[i],
+      s[name] = scoring.score_batched(fn, restored[dtype].params, {"force": w.force[i], "state": w.state[i],
                                                               "cond": w.cond[i]}, key)
     labels = splits["test"].label[idx["test"]]
     m = metrics.detection_metrics(s["test"], labels, s["calibration"])

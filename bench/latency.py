@@ -17,7 +17,7 @@ import time
 import jax
 import numpy as np
 
-from anofjax import checkpoint, diffusion, online, scoring
+from anofjax import diffusion, inference, online, scoring
 
 
 def main() -> None:
@@ -29,11 +29,9 @@ def main() -> None:
   ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
   args = ap.parse_args()
   if args.workdir:
-    restored = checkpoint.restore_for_inference(args.workdir)
-    model, params = restored["model"], restored["params"]
-    length, dims, hp = model.spec["length"], model.spec["dims"], model.spec["hp"]
-    fn = scoring.raw_score_fn(next(iter(model.scorers.values())), length, dims)
-    down, k = ",".join(map(str, hp["down_dims"])), len(hp["timesteps"])
+    restored = inference.load(args.workdir)
+    fn, params, length, dims = restored.fn, restored.params, restored.length, restored.dims
+    down, k = ",".join(map(str, restored.meta["spec"]["hp"]["down_dims"])), len(restored.score["timesteps"])
   else:
     length, dims, down, k = args.length, {"force": 6, "state": 9, "cond": 9}, args.down_dims, 10
     spec = diffusion.Spec(length=length, force_dim=6, state_dim=9, cond_dim=9,

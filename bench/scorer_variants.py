@@ -1,5 +1,5 @@
 """What each scorer optimisation gives: the same scores computed the plain way and the fast way, timed
-side by side in one run (the log in bench/NOTES.md comes from this script).
+side by side in one run (the log in docs/performance.md comes from this script).
 
 python bench/scorer_variants.py [--size default] [--batches 32 256] [--rounds 3]
 

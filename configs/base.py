@@ -65,7 +65,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.target = "posterior_mean"  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
   e.batch_size = 256
-  e.score_chunk = 32  # windows per network call inside the parallel scorer (0: all; bench/NOTES.md)
+  e.score_chunk = 32  # windows per network call inside the parallel scorer (0: all; docs/performance.md)
   e.score_dtype = "float32"  # or "bfloat16": the network in bfloat16 (for GPUs; a CPU computes it in f32)
   e.seed = 0
   e.iterative = True

@@ -16,7 +16,8 @@ import numpy as np
 from sklearn.ensemble import IsolationForest
 from sklearn.metrics import roc_auc_score
 
-from anofjax.data import loading, scaling
+from anofjax import sources
+from anofjax.data import scaling
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # for configs/
 from configs import base  # noqa: E402
@@ -25,7 +26,7 @@ from configs import base  # noqa: E402
 def iforest_auroc(task: str, seed: int = 0) -> dict:
   dc = base.get_base_config(task).data
   t0 = time.perf_counter()
-  s = loading.load_splits(dc)
+  s = sources.load_splits(dc)
   sc = scaling.fit_windows(s["train"].force, s["train"].state, s["train"].cond)
 
   def flat(w):  # scaled, flattened windows: force and state channels, as the paper's iForest input

@@ -28,9 +28,9 @@ from sklearn.metrics import roc_curve
 
 sys.path.insert(0, os.path.abspath(".."))  # configs/ live at the repository root
 from configs import socket as socket_config
-from anofjax import checkpoint, metrics, online, online_eval, scoring
-from anofjax import train as train_lib
-from anofjax.data import loading
+import anofjax
+from anofjax import experiment, metrics, online, online_eval
+from anofjax import sources
 
 QUICK = os.environ.get("ANOFJAX_NOTEBOOK_QUICK") == "1"
 cfg = socket_config.get_config("smoke")  # 6 training episodes, L = 32, a 16-32 U-Net
@@ -39,7 +39,7 @@ cfg.eval.iterative = False
 workdir = tempfile.mkdtemp(prefix="anofjax-quickstart-")
 print(cfg.data.task, cfg.data.window, cfg.model.down_dims, cfg.train.steps, workdir)"""),
 ("md", "## 1. Simulate the socket task and look at it"),
-("code", """eps = loading.load_episodes(cfg.data, progress=False)  # {train, calibration, test}: Episodes
+("code", """eps = sources.load_episodes(cfg.data, progress=False)  # {train, calibration, test}: Episodes
 test = eps["test"]
 rate = test.meta["rate_hz"]
 normal_i = int(np.flatnonzero(test.episode_kind == "normal")[0])
@@ -55,16 +55,15 @@ for ax, i in zip(axes, (normal_i, anom_i)):
 axes[0].set_ylabel("force (N)"); axes[0].legend(fontsize=8)
 plt.tight_layout()"""),
 ("md", "## 2. Train a small AnoF-Diff (p(f | x, c): force given state and condition)"),
-("code", """result = train_lib.train_and_evaluate(cfg, workdir, progress=False)
+("code", """result = experiment.train_and_evaluate(cfg, workdir, progress=False)
 for r in result["rows"]:
   print(r["scorer"], {k: round(r[k], 3) for k in ("F1_c", "F1_best", "AUROC")})"""),
 ("md", "## 3. Score the test windows with the parallel scorer (K = 10 noise levels in one jitted call)"),
-("code", """score_fn, params = scoring.load_scorer(workdir)  # pure: params carry the scaling constants
-splits = loading.load_splits(cfg.data, progress=False)
-as_dict = lambda w: {"force": w.force, "state": w.state, "cond": w.cond}
+("code", """score_fn, params = anofjax.load_scorer(workdir)  # pure: params carry the scaling constants
+splits = sources.load_splits(cfg.data, progress=False)
 score = jax.jit(score_fn)
-s_cal = np.asarray(score(params, as_dict(splits["calibration"]), jax.random.PRNGKey(0)))
-s_test = np.asarray(score(params, as_dict(splits["test"]), jax.random.PRNGKey(1)))
+s_cal = np.asarray(score(params, splits["calibration"].roles(), jax.random.PRNGKey(0)))
+s_test = np.asarray(score(params, splits["test"].roles(), jax.random.PRNGKey(1)))
 y = splits["test"].label
 m = metrics.detection_metrics(s_test, y, s_cal, k_std=0.5)
 print({k: round(v, 3) for k, v in m.items()})
@@ -84,8 +83,8 @@ plt.tight_layout()"""),
 with the model (`online.json`); the streaming detector keeps the last L samples in a fixed buffer."""),
 ("code", """calib = online_eval.run(workdir, runs=3, rule="max", progress=False)
 tau = calib["threshold"]
-spec = checkpoint.restore_for_inference(workdir)["model"].spec  # window length, channel counts
-det = online.StreamingDetector(score_fn, params, spec["length"], spec["dims"], threshold=tau)
+restored = anofjax.inference.load(workdir)  # window length, channel counts, the saved tau
+det = online.StreamingDetector(restored.fn, restored.params, restored.length, restored.dims, threshold=tau)
 ep = test.episode(anom_i)
 scores, alarms = np.full(len(ep["label"]), np.nan), np.zeros(len(ep["label"]), bool)
 for i in range(len(ep["label"])):
@@ -112,7 +111,7 @@ def monitor(params, windows, key, tau):
   s = score_fn(params, windows, key)
   return s > tau, jnp.max(s)
 
-two = jax.tree.map(lambda a: a[:2], as_dict(splits["test"]))
+two = jax.tree.map(lambda a: a[:2], splits["test"].roles())
 flags, worst = monitor(params, two, jax.random.PRNGKey(2), tau)
 per_robot = jax.vmap(lambda w, k: score_fn(params, jax.tree.map(lambda a: a[None], w), k)[0])(
     two, jax.random.split(jax.random.PRNGKey(3), 2))
@@ -122,7 +121,7 @@ print(flags, float(worst), per_robot)"""),
 cmp = [
 ("md", """# The comparison, drawn from saved results
 
-Reads `results/comparison.csv` (written by `python -m anofjax.compare`, see the README for the exact
+Reads `results/comparison.csv` (written by `python -m anofjax.compare`, see docs/results.md for the exact
 command) and draws the paper-style comparison per task and per method, without retraining."""),
 ("code", """import csv, json, os
 import numpy as np

@@ -1,4 +1,4 @@
-"""Collect online.json files (python -m anofjax.online_eval) into the README's Markdown table.
+"""Collect online.json files (python -m anofjax.online_eval) into the Markdown table of docs/online.md.
 
 python scripts/online_table.py runs/placement runs/prying runs/socket runs/nut
 """

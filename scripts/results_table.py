@@ -1,4 +1,4 @@
-"""Collect eval.json files into the README's Markdown table.
+"""Collect eval.json files into the Markdown table of docs/results.md.
 
 python scripts/results_table.py runs/*/eval.json
 """

@@ -10,7 +10,7 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory):
   """(config, workdir, eval result) of a smoke AnoF-Diff run on the simulated placement task."""
-  from anofjax import train as train_lib
+  from anofjax import experiment
   from configs import placement as placement_config
 
   cfg = placement_config.get_config("smoke")
@@ -19,7 +19,7 @@ def smoke_run(tmp_path_factory):
   workdir = str(tmp_path_factory.mktemp("smoke"))
   with pytest.MonkeyPatch.context() as mp:  # set up before the per-test cache fixture: isolate here too
     mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-    result = train_lib.train_and_evaluate(cfg, workdir, progress=False)
+    result = experiment.train_and_evaluate(cfg, workdir, progress=False)
   return cfg, workdir, result
 
 

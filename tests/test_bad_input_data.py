@@ -11,7 +11,8 @@ import os
 import numpy as np
 import pytest
 
-from anofjax.data import csv_source, episodes, loading
+from anofjax import sources
+from anofjax.data import csv_source, episodes
 from anofjax.sim import __main__ as sim_cli
 from anofjax.sim import generate
 from configs import csv as csv_config
@@ -58,7 +59,7 @@ def _config(root, **columns):
 
 
 def _load(root, **columns):
-  return loading.load_episodes(_config(root, **columns).data, progress=False)
+  return sources.load_episodes(_config(root, **columns).data, progress=False)
 
 
 # --- 1. quaternion order --------------------------------------------------------------------------
@@ -101,7 +102,7 @@ def test_csv_without_time_column_uses_config_rate(tmp_path):
   """No time column (columns.time empty): rate_hz is config.data.rate_hz, as documented."""
   cfg = _config(_layout(tmp_path), time="")
   cfg.data.rate_hz = 250.0
-  eps = loading.load_episodes(cfg.data, progress=False)
+  eps = sources.load_episodes(cfg.data, progress=False)
   assert {e.meta["rate_hz"] for e in eps.values()} == {250.0}
 
 
@@ -120,7 +121,7 @@ def test_load_splits_prints_files_and_windows_per_split(tmp_path, capsys):
   """The load says how many files and windows each split took, and which files in it were ignored."""
   root = _layout(tmp_path)
   open(f"{root}/train/notes.txt", "w").write("recorded on Tuesday\n")
-  loading.load_splits(_config(root).data, progress=True)
+  sources.load_splits(_config(root).data, progress=True)
   out = capsys.readouterr().out
   per_file = N - L + 1
   assert f"train: 2 episodes ({os.path.join(root, 'train')}) -> {2 * per_file} windows" in out, out

@@ -218,7 +218,7 @@ def test_a_damaged_scorer_file_is_refused_naming_the_file(tmp_path):
   members["scorer.stablehlo"] = members["scorer.stablehlo"].replace(gain, np.float32(np.nan).tobytes())
   _rewrite(path, members)
   with pytest.raises(ValueError, match=re.escape(path) + ".*damaged.*re-export with python -m anofjax.export"):
-    export.load_scorer(path)
+    export.load(path)
 
 
 def test_a_v1_scorer_file_without_checksum_loads_with_a_warning(tmp_path):
@@ -233,7 +233,7 @@ def test_a_v1_scorer_file_without_checksum_loads_with_a_warning(tmp_path):
   members["meta.json"] = json.dumps(meta)
   _rewrite(path, members)
   with pytest.warns(UserWarning, match="cannot be verified"):
-    call, meta = export.load_scorer(path)
+    call, meta = export.load(path)
   score = call(np.full((1, 4, 2), 2.0, np.float32), np.zeros((1, 4, 1), np.float32), np.zeros((1, 1), np.float32),
                np.zeros(2, np.uint32))
   np.testing.assert_allclose(score, [2.0 * GAIN], rtol=1e-6)
@@ -248,7 +248,7 @@ def test_a_file_that_is_not_a_scorer_is_refused_naming_the_file(tmp_path, conten
   else:
     _rewrite(path, {"meta.json": "{}"})
   with pytest.raises(ValueError, match=re.escape(path) + ": not an anofjax scorer file"):
-    export.load_scorer(path)
+    export.load(path)
 
 
 # 6. online_eval
@@ -324,7 +324,7 @@ def test_the_exported_scorer_alarms_on_a_nan_window(tmp_path):
   fn, params, w = _tiny_parallel_scorer()
   path = str(tmp_path / "s.anofjax")
   export.export_scorer(fn, params, batch=5, length=8, dims=DIMS, path=path, meta={"threshold": 1.0})
-  call, _ = export.load_scorer(path)
+  call, _ = export.load(path)
   b = _broken(w)
   got = np.asarray(call(b["force"], b["state"], b["cond"], jax.random.PRNGKey(0)))
   assert np.isposinf(got[[2, 4]]).all() and np.isfinite(got[[0, 1, 3]]).all()

@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, detectors
+from anofjax import checkpoint, detectors, experiment
 from anofjax import train as train_lib
-from anofjax.data import loading
+from anofjax import sources
 from configs import placement
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -35,7 +35,7 @@ def _config(**train):
 def splits(tmp_path_factory):
   with pytest.MonkeyPatch.context() as mp:
     mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-    return loading.load_splits(_config().data, progress=False)
+    return sources.load_splits(_config().data, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_a_config_value_out_of_range_is_refused_before_any_work(tmp_path, key, v
   cfg[section][leaf] = value
   wd = tmp_path / "wd"
   with pytest.raises(config_validation.ConfigError, match=re.escape(says)):
-    train_lib.train_and_evaluate(cfg, str(wd), progress=False)
+    experiment.train_and_evaluate(cfg, str(wd), progress=False)
   assert not wd.exists()
 
 
@@ -85,7 +85,7 @@ def test_resume_with_other_log_or_save_intervals_is_allowed(trained, splits, tmp
   _, state, _ = train_lib.train(_config(save_every=5, log_every=5), wd, splits, progress=False)
   assert int(state.step) == 20
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7), state.ema_params,
-               checkpoint.restore_for_inference(trained)["params"]["net"])
+               checkpoint.restore(trained)["params"]["net"])
 
 
 # orbax leaves the reads of a damaged step as un-awaited coroutines; their warnings say nothing here
@@ -97,7 +97,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(trained
   with open(os.path.join(wd, "checkpoints", "20", "meta", "metadata"), "w") as f:
     f.write('{"spec": ')  # cut off mid-write
   with pytest.warns(UserWarning, match=r"checkpoint step\(s\) \[20\] are damaged .*JSONDecodeError.*using step 10"):
-    restored = checkpoint.restore_for_inference(wd)
+    restored = checkpoint.restore(wd)
   assert restored["step"] == 10
 
 
@@ -114,7 +114,7 @@ def test_training_resumes_past_a_damaged_checkpoint_and_sets_it_aside(trained, s
   with pytest.warns(UserWarning, match=r"step\(s\) \[20\] are damaged"):
     _, state, _ = train_lib.train(_config(), wd, splits, progress=False)
   assert os.listdir(os.path.join(wd, "checkpoints-damaged")) == ["20"]
-  again = checkpoint.restore_for_inference(trained)
+  again = checkpoint.restore(trained)
   assert int(state.step) == 20
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7), state.ema_params,
                again["params"]["net"])
@@ -127,7 +127,7 @@ def test_every_checkpoint_damaged_is_an_error_naming_each_step(trained, tmp_path
   for step in ("10", "20"):
     os.remove(os.path.join(wd, "checkpoints", step, "state", "_METADATA"))
   with pytest.raises(checkpoint.CheckpointError, match=r"every checkpoint is damaged \(step 20: .*; step 10: .*fresh"):
-    checkpoint.restore_for_inference(wd)
+    checkpoint.restore(wd)
 
 
 def test_evaluate_on_a_workdir_without_checkpoints_creates_nothing(tmp_path):
@@ -138,7 +138,7 @@ def test_evaluate_on_a_workdir_without_checkpoints_creates_nothing(tmp_path):
     detectors.restore(_config(), str(wd))
   assert list(wd.iterdir()) == []
   with pytest.raises(FileNotFoundError, match="does not exist"):
-    checkpoint.restore_for_inference(str(tmp_path / "missing"))
+    checkpoint.restore(str(tmp_path / "missing"))
   assert not (tmp_path / "missing").exists()
 
 
@@ -163,7 +163,7 @@ def test_ctrl_c_during_training_saves_the_last_step_and_exits_with_one_line(tmp_
   line = [ln for ln in out.splitlines() if "training interrupted" in ln][-1]
   step = int(line.split("after step ")[1].split(";")[0])
   assert step >= 5 and f"checkpoint {step} is saved" in line and "run the same command to resume" in line
-  assert checkpoint.restore_for_inference(str(wd))["step"] == step
+  assert checkpoint.restore(str(wd))["step"] == step
 
 
 def test_vae_scores_stay_finite_far_outside_the_training_range():

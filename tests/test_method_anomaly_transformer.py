@@ -8,7 +8,7 @@ import numpy as np
 
 from anofjax import methods
 from anofjax.methods import anomaly_transformer as at
-from anofjax.methods import testing
+import method_helpers as testing
 
 DIMS = {"force": 3, "state": 2, "cond": 2}  # the toy data's
 L = 16

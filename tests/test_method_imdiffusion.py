@@ -9,7 +9,7 @@ import pytest
 
 from anofjax import methods
 from anofjax.methods import imdiffusion as imd
-from anofjax.methods import testing
+import method_helpers as testing
 from anofjax.methods.base import all_channels, dims_of
 
 L = 16

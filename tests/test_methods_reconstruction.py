@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from anofjax import methods
-from anofjax.methods import testing
+import method_helpers as testing
 
 KEYS = ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae"]
 NAMES = {"conv_ae": "Conv AE", "lstm_ae": "LSTM AE", "vae": "VAE", "conv_vae": "Conv VAE",

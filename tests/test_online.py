@@ -116,7 +116,7 @@ def test_exported_scorer_matches_the_in_process_scorer(tmp_path):
   fn = scoring.make_parallel_score_fn(spec, (1, 10, 50))
   path = str(tmp_path / "scorer.anofjax")
   export.export_scorer(fn, params, batch=3, length=8, dims=DIMS, path=path, meta={"threshold": 0.7, "timesteps": [1, 10, 50]})
-  call, meta = export.load_scorer(path)
+  call, meta = export.load(path)
   rng = np.random.default_rng(0)
   w = {"force": rng.uniform(-1, 1, (3, 8, 2)).astype(np.float32), "state": rng.uniform(-1, 1, (3, 8, 1)).astype(np.float32),
        "cond": rng.uniform(-1, 1, (3, 1)).astype(np.float32)}

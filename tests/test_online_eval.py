@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, diffusion, export, online, online_eval, scoring
+from anofjax import diffusion, export, inference, online, online_eval, scoring
 
 
 def _stream(det: online.StreamingDetector, ep: dict) -> np.ndarray:
@@ -44,7 +44,7 @@ def test_batched_episode_scores_equal_the_streamed_scores():
 def calibrated(tmp_path_factory):
   """A small AnoF-Diff on simulated placement (24 training episodes, 800 steps: the 6 episodes of
   :smoke leave normal scores too close to the max-of-3 threshold), calibrated by the paper's rule."""
-  from anofjax import train as train_lib
+  from anofjax import experiment
   from configs import placement as placement_config
 
   cfg = placement_config.get_config("smoke")
@@ -54,7 +54,7 @@ def calibrated(tmp_path_factory):
   workdir = str(tmp_path_factory.mktemp("online"))
   with pytest.MonkeyPatch.context() as mp:  # module fixtures precede the per-test cache fixture
     mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-    train_lib.train_and_evaluate(cfg, workdir, progress=False)
+    experiment.train_and_evaluate(cfg, workdir, progress=False)
     result = online_eval.run(workdir, runs=3, rule="max", progress=False)
   return cfg, workdir, result
 
@@ -82,10 +82,9 @@ def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_neve
   from anofjax.sim import tasks as tasks_lib
 
   _, workdir, result = calibrated
-  restored = checkpoint.restore_for_inference(workdir)
-  spec = restored["model"].spec
-  fn = scoring.raw_score_fn(restored["model"].scorers["parallel"], spec["length"], spec["dims"])
-  det = online.StreamingDetector(fn, restored["params"], spec["length"], spec["dims"], result["threshold"])
+  restored = inference.load(workdir)
+  assert restored.name == "parallel" and restored.threshold == result["threshold"]
+  det = online.StreamingDetector(restored.fn, restored.params, restored.length, restored.dims, restored.threshold)
   task = tasks_lib.get("placement")
   params = task.sample(np.random.default_rng(7))
   t0, t1 = task.execution_window(params)
@@ -108,10 +107,10 @@ def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrate
   _, workdir, result = calibrated
   path = str(tmp_path / "scorer.anofjax")
   export.export_workdir(workdir, path, streams=2)
-  call, meta = export.load_scorer(path)
+  call, meta = export.load(path)
   assert meta["threshold"] == result["threshold"] and meta["rule"] == "max"
   assert meta["timesteps"] == [1, 10, 20, 30, 40, 50, 60, 70, 80, 90]
-  fn, params = scoring.load_scorer(workdir)
+  fn, params = inference.load_scorer(workdir)
   L, d = meta["length"], meta["dims"]
   rng = np.random.default_rng(0)
   w = {"force": rng.standard_normal((2, L, d["force"])).astype(np.float32),

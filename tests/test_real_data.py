@@ -4,7 +4,8 @@ calibration, and an end-to-end smoke run on UCI that separates its failures bett
 import numpy as np
 import pytest
 
-from anofjax.data import loading, real
+from anofjax import sources
+from anofjax.data import real
 from configs import ipa_unscrewing as ipa_config
 from configs import uci_robot as uci_config
 
@@ -14,7 +15,7 @@ def _lengths(ep):
 
 
 def test_uci_robot_splits_roles_and_labels():
-  eps = loading.load_episodes(uci_config.get_config().data, progress=False)
+  eps = sources.load_episodes(uci_config.get_config().data, progress=False)
   assert [eps[s].num_episodes for s in real.SPLITS] == [65, 22, 329]
   for s, ep in eps.items():
     assert ep.force.shape[1] == 6 and ep.state.shape[1] == 0 and ep.cond.shape[1] == 0
@@ -35,7 +36,7 @@ def test_uci_robot_splits_roles_and_labels():
 def test_ipa_unscrewing_keeps_its_own_test_split_and_trains_on_normal_cycles():
   cfg = ipa_config.get_config()
   assert cfg.data.window == 64 and cfg.data.n_test == 0
-  eps = loading.load_episodes(cfg.data, progress=False)
+  eps = sources.load_episodes(cfg.data, progress=False)
   assert [eps[s].num_episodes for s in real.SPLITS] == [627, 157, 243]
   assert (eps["test"].episode_kind == "anomalous").sum() == 46
   for s, ep in eps.items():
@@ -54,11 +55,11 @@ def test_unknown_dataset_is_refused():
 
 
 def test_smoke_run_on_uci_separates_failures(tmp_path):
-  from anofjax import train as train_lib
+  from anofjax import experiment
 
   cfg = uci_config.get_config("smoke")
   cfg.eval.iterative = False
   cfg.train.steps = 600  # the tiny network at L = 8 needs a little longer than the smoke default
-  rows = train_lib.train_and_evaluate(cfg, str(tmp_path), progress=False)["rows"]
+  rows = experiment.train_and_evaluate(cfg, str(tmp_path), progress=False)["rows"]
   assert rows[0]["task"] == "uci_robot" and rows[0]["n_test"] == (22 + 307) * (15 - 8 + 1)  # every window
   assert rows[0]["AUROC"] > 0.7, rows[0]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import detectors, scoring, sharding
+from anofjax import detectors, inference, methods, scoring, sharding
 from anofjax import train as train_lib
 from configs import socket as socket_config
 from test_train import _tiny, _toy_splits
@@ -93,7 +93,7 @@ def test_training_on_1_and_8_devices_gives_the_same_losses_and_params_and_scores
   with pytest.raises(ValueError, match="multiple of the 8 devices"):
     split.score(w, "parallel", key, batch_size=12)
   # The 8-device checkpoint restores onto one device for inference and scores like the 1-device run.
-  fn, restored = scoring.load_scorer(str(tmp_path / "eight"))
+  fn, restored = inference.load_scorer(str(tmp_path / "eight"))
   assert {len(x.sharding.device_set) for x in jax.tree.leaves(restored["net"])} == {1}
   np.testing.assert_allclose(scoring.score_batched(jax.jit(fn), restored, w, key, 16), plain, rtol=1e-4, atol=1e-5)
 
@@ -102,7 +102,7 @@ def test_training_on_1_and_8_devices_gives_the_same_losses_and_params_and_scores
 def test_sharded_scorer_equals_the_unsharded_one_and_keeps_the_batch_split():
   splits = _toy_splits()
   cfg = _config(N_DEV)
-  model = train_lib.build_model(cfg, {"force": 4, "state": 3, "cond": 0})
+  model = methods.from_config(cfg, {"force": 4, "state": 3, "cond": 0})
   net = model.init(jax.random.PRNGKey(0))
   w = splits["test"]
   params = {"net": net, "scaler": train_lib.scaling.fit_windows(w.force, w.state, w.cond)}

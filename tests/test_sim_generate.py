@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import simulate
 
-from anofjax.data import episodes, simulated
+from anofjax.data import episodes
+from anofjax.sim import dataset as sim_dataset
 from anofjax.sim import __main__ as cli
 from anofjax.sim import generate, runner, tasks
 
@@ -44,16 +45,16 @@ def test_a_diverged_episode_is_redrawn(monkeypatch):
 def test_default_data_are_cached_and_splits_use_different_episodes(tmp_path, monkeypatch):
   monkeypatch.setenv("ANOFJAX_CACHE", str(tmp_path))
   sizes = {"train": (2, 0), "calibration": (1, 0), "test": (1, 1)}
-  first = simulated.load("placement", seed=0, sizes=sizes, workers=1, progress=False)
+  first = sim_dataset.load("placement", seed=0, sizes=sizes, workers=1, progress=False)
   path = first["train"].meta["source"]
   mtime = os.path.getmtime(path)
-  again = simulated.load("placement", seed=0, sizes=sizes, workers=1, progress=False)
+  again = sim_dataset.load("placement", seed=0, sizes=sizes, workers=1, progress=False)
   assert os.path.getmtime(path) == mtime  # served from the cache
   np.testing.assert_array_equal(again["test"].force, first["test"].force)
-  seeds = {s: first[s].meta["seed"] for s in simulated.SPLITS}
+  seeds = {s: first[s].meta["seed"] for s in sim_dataset.SPLITS}
   assert len(set(seeds.values())) == 3
   # No episode repeats across splits: their randomised object masses are all different.
-  masses = [e["mass"] for s in simulated.SPLITS for e in first[s].meta["episodes"]]
+  masses = [e["mass"] for s in sim_dataset.SPLITS for e in first[s].meta["episodes"]]
   assert len(set(masses)) == len(masses) == 5
 
 

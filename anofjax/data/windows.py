@@ -36,6 +36,10 @@ class Windows:
   def take(self, idx) -> "Windows":
     return Windows(*(getattr(self, f.name)[idx] for f in dataclasses.fields(self)))
 
+  def roles(self) -> dict:
+    """{"force", "state", "cond"}: the raw-window dict every scorer takes."""
+    return {"force": self.force, "state": self.state, "cond": self.cond}
+
 
 def window_index(ep: Episodes, length: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
   """(episode [M], start [M]) of every window of `length` steps that fits inside an episode."""

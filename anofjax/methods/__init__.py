@@ -1,7 +1,10 @@
 """Detectors of the paper's comparison, one module each, behind `anofjax.methods.base.Model`.
 
-Every module defines NAME (table label), DEFAULTS (hyper-parameters, the keys of its config.model.hp),
-SMOKE (overrides for tiny test runs) and build(hp, dims, length) -> Model.
+Every module defines NAME (table label), DEFAULTS (hyper-parameters, the keys of its config.model hp:
+what a checkpoint stores), SMOKE (overrides for tiny test runs) and build(hp, dims, length[, score]) ->
+Model. A module whose scorers have settings that do not define the parameters (AnoF-Diff's K
+timesteps, chunk, dtype) also defines SCORE_DEFAULTS and score_from_config; `build` takes them as
+`score`, at training and at load time alike.
 """
 
 from __future__ import annotations
@@ -26,15 +29,43 @@ def module(key: str):
   return importlib.import_module(MODULES[key])
 
 
-def build(key: str, hp: dict, dims: dict, length: int):
-  """The Model of method `key` with hyper-parameters `hp` (missing keys take the module's DEFAULTS)."""
+def score_defaults(key: str) -> dict:
+  return dict(getattr(module(key), "SCORE_DEFAULTS", {}))
+
+
+def build(key: str, hp: dict, dims: dict, length: int, score: dict | None = None):
+  """The Model of method `key` with hyper-parameters `hp` and score settings `score` (missing keys take
+  the module's DEFAULTS / SCORE_DEFAULTS)."""
   m = module(key)
   unknown = sorted(set(hp) - set(m.DEFAULTS))
   if unknown:
     raise ValueError(f"unknown hyper-parameter(s) {unknown} for method {key!r}; known: {sorted(m.DEFAULTS)}")
-  return m.build(dict(m.DEFAULTS, **hp), dims, length)
+  defaults = score_defaults(key)
+  unknown = sorted(set(score or {}) - set(defaults))
+  if unknown:
+    raise ValueError(f"unknown score setting(s) {unknown} for method {key!r}; known: {sorted(defaults)}")
+  if not defaults:
+    return m.build(dict(m.DEFAULTS, **hp), dims, length)
+  return m.build(dict(m.DEFAULTS, **hp), dims, length, dict(defaults, **(score or {})))
 
 
-def from_spec(spec: dict):
-  """Rebuild a Model from the `spec` a checkpoint stored."""
-  return build(spec["method"], spec["hp"], spec["dims"], spec["length"])
+def from_spec(spec: dict, score: dict | None = None):
+  """Rebuild a Model from the `spec` a checkpoint stored, scoring with `score` (default: the method's
+  SCORE_DEFAULTS). Checkpoints written before score settings left the spec carry them in its hp: they
+  are dropped there, not used, so every workdir scores alike by default."""
+  legacy = score_defaults(spec["method"])
+  hp = {k: v for k, v in spec["hp"].items() if k not in legacy}
+  return build(spec["method"], hp, spec["dims"], spec["length"], score)
+
+
+def from_config(config, dims: dict):
+  """The configured method's Model for windows with these channel dims (config.model, config.diffusion,
+  and config.eval for the score settings)."""
+  key = config.model.method
+  m = module(key)
+  if hasattr(m, "hp_from_config"):
+    hp = m.hp_from_config(config)
+  else:
+    hp = {k: v for k, v in config.model.to_dict().items() if k != "method"}
+  score = m.score_from_config(config) if hasattr(m, "score_from_config") else None
+  return build(key, hp, dims, config.data.window, score)

@@ -1,7 +1,9 @@
 """AnoF-Diff (and its diffusion ablation) as a `Model`: eps-loss training, parallel and iterative scores.
 
-Its hyper-parameters gather what defines the network and the diffusion (config.model, config.diffusion)
-and how it scores (config.eval), see `hp_from_config`.
+Its hyper-parameters are what defines the network and the diffusion (config.model, config.diffusion),
+stored with a checkpoint; how it scores (config.eval: K timesteps, target, chunk, dtype, the iterative
+chain's start and clip) is a separate score config given when the Model is built, so a trained workdir
+can be scored another way without retraining (anofjax/inference.py).
 """
 
 from __future__ import annotations
@@ -13,17 +15,21 @@ from anofjax.methods.base import Model
 
 NAME = "AnoF-Diff"
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
-                num_steps=100, beta_schedule="cosine", timesteps=scoring.PAPER_TIMESTEPS,
-                target="posterior_mean", iterative_start=100, iterative_clip=1.0,
-                score_chunk=scoring.DEFAULT_CHUNK, score_dtype="float32")
+                num_steps=100, beta_schedule="cosine")
+SCORE_DEFAULTS = dict(timesteps=scoring.PAPER_TIMESTEPS, target="posterior_mean", iterative_start=100,
+                      iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK, score_dtype="float32")
 SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
 
 
 def hp_from_config(config) -> dict:
-  m, d, e = config.model, config.diffusion, config.eval
+  m, d = config.model, config.diffusion
   return dict(diffuse=m.diffuse, down_dims=tuple(m.down_dims), kernel_size=m.kernel_size, groups=m.groups,
-              time_embed_dim=m.time_embed_dim, num_steps=d.num_steps, beta_schedule=d.beta_schedule,
-              timesteps=tuple(e.timesteps), target=e.target, iterative_start=e.iterative_start,
+              time_embed_dim=m.time_embed_dim, num_steps=d.num_steps, beta_schedule=d.beta_schedule)
+
+
+def score_from_config(config) -> dict:
+  e = config.eval
+  return dict(timesteps=tuple(e.timesteps), target=e.target, iterative_start=e.iterative_start,
               iterative_clip=e.iterative_clip, score_chunk=e.score_chunk, score_dtype=e.score_dtype)
 
 
@@ -34,9 +40,10 @@ def make_spec(hp: dict, dims: dict, length: int) -> diffusion.Spec:
                         time_embed_dim=hp["time_embed_dim"])
 
 
-def build(hp: dict, dims: dict, length: int) -> Model:
+def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
+  """hp: DEFAULTS' keys (what a checkpoint stores); score: SCORE_DEFAULTS' keys."""
   spec = make_spec(hp, dims, length)
-  scoring.check_timesteps(spec, hp["timesteps"], hp["iterative_start"])
+  scoring.check_timesteps(spec, score["timesteps"], score["iterative_start"])
   sched = spec.schedule()
 
   def loss(params, batch, key):
@@ -44,12 +51,13 @@ def build(hp: dict, dims: dict, length: int) -> Model:
     return diffusion.eps_loss(spec, params, sched, x0, ctx, c, key)
 
   scorers = {
-      "parallel": functools.partial(scoring.parallel_scores, spec, timesteps=tuple(hp["timesteps"]),
-                                    target=hp["target"], chunk=hp["score_chunk"], dtype=hp["score_dtype"]),
-      "iterative": functools.partial(scoring.iterative_scores, spec, start=hp["iterative_start"],
-                                     clip=hp["iterative_clip"]),
+      "parallel": functools.partial(scoring.parallel_scores, spec, timesteps=tuple(score["timesteps"]),
+                                    target=score["target"], chunk=score["score_chunk"], dtype=score["score_dtype"]),
+      "iterative": functools.partial(scoring.iterative_scores, spec, start=score["iterative_start"],
+                                     clip=score["iterative_clip"]),
   }
-  hp_json = dict(hp, down_dims=list(hp["down_dims"]), timesteps=list(hp["timesteps"]))
   return Model(name=NAME if spec.diffuse == "force" else "Diffusion ablation",
-               spec=dict(method="anofdiff", hp=hp_json, dims=dict(dims), length=length),
-               init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers)
+               spec=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
+                         length=length),
+               init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,
+               score=dict(score, timesteps=list(score["timesteps"])))

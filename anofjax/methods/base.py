@@ -41,6 +41,8 @@ class Model:
   loss: (params, batch, key) -> scalar training loss. A method with several phases/objectives (e.g. the
     Anomaly Transformer's minimax) expresses them in one loss with jax.lax.stop_gradient.
   scorers: {scorer name: (params, batch, key) -> [B] anomaly scores}; the first is the method's default.
+  score: the score settings the scorers were built with (e.g. AnoF-Diff's K timesteps); not part of
+    `spec`, since they do not define the parameters. Empty for methods without any.
   """
 
   name: str
@@ -48,6 +50,7 @@ class Model:
   init: Callable[[jax.Array], Params]
   loss: LossFn
   scorers: dict[str, ScoreFn]
+  score: dict = dataclasses.field(default_factory=dict)
 
 
 def all_channels(batch: Batch) -> jnp.ndarray:

@@ -1,4 +1,5 @@
-"""Small helpers for method tests: toy windows with an obvious anomaly and a tiny optax fit loop."""
+"""Helpers for the method tests (not part of the package): toy windows with an obvious anomaly and a tiny optax
+fit loop."""
 
 from __future__ import annotations
 

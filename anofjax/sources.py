@@ -1,18 +1,23 @@
-"""From a `config.data` section to the three window sets (the edge that touches the disk)."""
+"""From a `config.data` section to the three window sets (the edge that touches the disk).
+
+Above both kinds of source: the episode formats and readers of anofjax/data/ and the simulator's cached
+default datasets (anofjax/sim/dataset.py), which itself builds on anofjax/data/.
+"""
 
 from __future__ import annotations
 
 import ml_collections
 import numpy as np
 
-from anofjax.data import real, simulated, windows
+from anofjax.data import real, windows
+from anofjax.sim import dataset as sim_dataset
 
 
 def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   """{split: Episodes} for the configured source."""
   if dc.source == "sim":
-    sizes = {s: tuple(dc.episodes[s]) for s in simulated.SPLITS}
-    return simulated.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress)
+    sizes = {s: tuple(dc.episodes[s]) for s in sim_dataset.SPLITS}
+    return sim_dataset.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress)
   if dc.source in real.DATASETS:
     return real.load(dc.source)
   if dc.source == "csv":

@@ -1,0 +1,20 @@
+"""One experiment, data to eval.json: `train_and_evaluate(config, workdir)`.
+
+Above the trainer (anofjax/train.py) and the detectors that use it: the config is checked, the splits
+loaded, the configured detector fitted (or resumed) and evaluated.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from anofjax import config_validation, detectors, evaluation
+from anofjax import sources
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, progress: bool = True) -> dict:
+  """Load data, fit the configured detector (or resume), evaluate it; write and return eval.json."""
+  config_validation.validate(config)
+  splits = sources.load_splits(config.data, progress=progress)
+  detector = detectors.fit(config, workdir, splits, progress=progress)
+  return evaluation.evaluate_and_write(config, workdir, detector, splits, progress=progress)

@@ -1,0 +1,98 @@
+"""Restore a trained workdir into a scorer: the one path from a checkpoint to scores.
+
+`load(workdir, **score)` rebuilds the method from the checkpoint's spec (what defines the parameters)
+plus score settings given now, so a workdir trained with K = 10 noise levels can be scored with
+`timesteps=(1, 10, 20)`, another chunk or dtype, without retraining. Every entry point (evaluate.py,
+`anofjax.load_scorer`, export, online evaluation, replay, the benchmarks) goes through it, so a
+workdir scores the same way everywhere unless told otherwise:
+
+    import anofjax
+    score_fn, params = anofjax.load_scorer("runs/socket")           # pure, jit/vmap-compatible
+    scorer = anofjax.inference.load("runs/socket", timesteps=(1, 10, 20))
+    scores = jax.jit(scorer.fn)(scorer.params, windows, key)       # windows: raw force/state/cond
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Callable
+
+from anofjax import checkpoint, methods, scoring
+from anofjax.methods.base import Model
+
+# Written by anofjax/online_eval.py: the threshold calibrated on normal runs, with its rule.
+THRESHOLD_FILE = "online.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Scorer:
+  """A restored scorer.
+
+  fn: (params, windows, key) -> scores [N], on raw windows force [N, L, Df], state [N, L, Ds], cond
+    [N, Dc]; pure, jit/vmap-compatible; a window with a NaN/inf sample scores +inf.
+  params: {"net": EMA network params, "scaler": min-max constants}, the first argument of fn.
+  name: which of the method's scorers fn is (e.g. AnoF-Diff's "parallel").
+  score: the score settings fn was built with (e.g. {"timesteps": [1, 10, ...], ...}).
+  threshold: tau from THRESHOLD_FILE when the workdir was calibrated (anofjax.online_eval) with these
+    score settings, else None (a tau of another K is no threshold for this score); calibration: that
+    file's content (rule, runs, score settings, ...).
+  """
+
+  fn: Callable
+  params: dict
+  length: int
+  dims: dict
+  name: str
+  score: dict
+  model: Model
+  meta: dict
+  step: int
+  threshold: float | None
+  calibration: dict | None
+
+
+def read_calibration(workdir: str) -> dict | None:
+  """The content of workdir/online.json, or None if the workdir was never calibrated."""
+  path = os.path.join(workdir, THRESHOLD_FILE)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    return json.load(f)
+
+
+def calibration_score(calibration: dict, meta: dict) -> dict:
+  """The score settings a calibration was made with (files written before they were recorded: the
+  method's defaults, the only settings they could have had)."""
+  if "score" in calibration:
+    return calibration["score"]
+  return methods.from_spec(meta["spec"]).score
+
+
+def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
+  """The workdir's newest intact checkpoint as a Scorer.
+
+  scorer: which of the method's scorers (default: its first, e.g. AnoF-Diff's "parallel").
+  score: score settings that replace the method's defaults, e.g. timesteps=(1, 10, 20), score_chunk=0,
+    score_dtype="bfloat16" (AnoF-Diff; see anofjax.methods.anofdiff.SCORE_DEFAULTS).
+  """
+  restored = checkpoint.restore(workdir)
+  model = methods.from_spec(restored["meta"]["spec"], score)
+  name = scorer or next(iter(model.scorers))
+  if name not in model.scorers:
+    raise ValueError(f"{workdir}: method {model.name!r} has scorers {list(model.scorers)}, not {name!r}")
+  spec = model.spec
+  calibration = read_calibration(workdir)
+  calibrated_alike = calibration is not None and calibration_score(calibration, restored["meta"]) == model.score
+  return Scorer(fn=scoring.raw_score_fn(model.scorers[name], spec["length"], spec["dims"]),
+                params=restored["params"], length=spec["length"], dims=dict(spec["dims"]), name=name,
+                score=dict(model.score), model=model, meta=restored["meta"], step=restored["step"],
+                threshold=float(calibration["threshold"]) if calibrated_alike else None,
+                calibration=calibration)
+
+
+def load_scorer(workdir: str, scorer: str | None = None, **score):
+  """(score_fn, params) of the workdir's newest intact checkpoint, for other JAX pipelines: see `load`."""
+  s = load(workdir, scorer, **score)
+  return s.fn, s.params

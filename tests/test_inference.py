@@ -1,0 +1,82 @@
+"""Restoring a workdir (anofjax/inference.py): score settings are given at load time, not frozen in the
+checkpoint, and evaluate.py's path, `anofjax.load_scorer` and the exported file agree on them."""
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import anofjax
+from anofjax import detectors, export, methods, scoring
+from anofjax.methods import anofdiff
+
+
+def _windows(cfg, n=6):
+  rng = np.random.default_rng(0)
+  return {"force": rng.standard_normal((n, cfg.data.window, 6)).astype(np.float32),
+          "state": rng.standard_normal((n, cfg.data.window, 9)).astype(np.float32),
+          "cond": np.zeros((n, 0), np.float32)}
+
+
+def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere(smoke_run, tmp_path):
+  """K = (1, 10, 20) on a K = 10 workdir: the evaluate.py path (detectors.restore with config.eval.timesteps),
+  anofjax.load_scorer(..., timesteps=...) and an export with the same timesteps give the same scores,
+  and they differ from the K = 10 scores."""
+  cfg, workdir, _ = smoke_run
+  w, key = _windows(cfg), jax.random.PRNGKey(5)
+  n = len(w["force"])
+  other = cfg.copy_and_resolve_references()
+  other.unlock()
+  other.eval.timesteps = (1, 10, 20)
+  via_evaluate = detectors.restore(other, workdir).score(w, "parallel", key, batch_size=n)
+  fn, params = anofjax.load_scorer(workdir, timesteps=(1, 10, 20))
+  chunk_key = jax.random.fold_in(key, 0)  # score_batched's key for its first chunk
+  via_load = np.asarray(jax.jit(fn)(params, w, chunk_key))
+  wd = shutil.copytree(workdir, tmp_path / "wd")
+  (wd / "online.json").write_text(json.dumps(dict(threshold=1.0, rule="max", calibration_runs=3)))
+  path = str(tmp_path / "k3.anofjax")
+  with pytest.raises(ValueError, match="calibrated with score settings .*timesteps.: \\[1, 10, 20, 30"):
+    export.export_workdir(str(wd), path, streams=n, timesteps=(1, 10, 20))  # tau of K = 10 is not K = 3's
+  (wd / "online.json").write_text(json.dumps(dict(threshold=1.0, rule="max", calibration_runs=3,
+                                                  score=anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).score)))
+  meta = export.export_workdir(str(wd), path, streams=n, timesteps=(1, 10, 20))
+  call, _ = export.load(path)
+  via_export = np.asarray(call(w["force"], w["state"], w["cond"], chunk_key))
+  assert meta["timesteps"] == [1, 10, 20]
+  np.testing.assert_allclose(via_load, via_evaluate, rtol=1e-6)
+  np.testing.assert_allclose(via_export, via_evaluate, rtol=1e-5)
+  fn10, _ = anofjax.load_scorer(workdir)
+  k10 = np.asarray(jax.jit(fn10)(params, w, chunk_key))
+  assert not np.allclose(k10, via_load, rtol=1e-3)
+
+
+def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before_calibration(smoke_run):
+  cfg, workdir, _ = smoke_run
+  s = anofjax.inference.load(workdir)
+  assert (s.name, s.length, s.dims) == ("parallel", cfg.data.window, {"force": 6, "state": 9, "cond": 0})
+  assert s.score["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.threshold is None and s.calibration is None
+  assert "timesteps" not in s.meta["spec"]["hp"]  # the checkpoint stores what defines the parameters only
+  with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative'\\], not 'nope'"):
+    anofjax.inference.load(workdir, scorer="nope")
+  with pytest.raises(ValueError, match="unknown score setting\\(s\\) \\['k'\\]"):
+    anofjax.inference.load(workdir, k=3)
+
+
+def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():
+  """Checkpoints written before score settings left the spec carry them in hp: they are dropped, so an
+  old workdir scores like a new one unless told otherwise."""
+  hp = dict(anofdiff.DEFAULTS, down_dims=[8, 16], time_embed_dim=16)
+  legacy = dict(method="anofdiff", hp=dict(hp, timesteps=[1, 2], score_chunk=0, score_dtype="bfloat16"),
+                dims={"force": 2, "state": 1, "cond": 0}, length=8)
+  model = methods.from_spec(legacy)
+  assert model.score == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.PAPER_TIMESTEPS))
+  assert model.spec["hp"] == dict(hp, down_dims=[8, 16])
+  assert methods.from_spec(legacy, {"timesteps": (5,)}).score["timesteps"] == [5]
+
+
+def test_the_package_exposes_load_scorer_and_inference_at_the_top_level():
+  assert callable(anofjax.load_scorer) and anofjax.inference.load_scorer.__module__ == "anofjax.inference"
+  with pytest.raises(AttributeError, match="no attribute 'nope'"):
+    anofjax.nope  # noqa: B018
