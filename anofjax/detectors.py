@@ -60,9 +60,7 @@ class NeuralDetector:
   @classmethod
   def restore(cls, config, workdir) -> "NeuralDetector":
     """Newest intact checkpoint, checked against `config`; scorers use the config's (current) eval settings."""
-    mod = methods.module(config.model.method)
-    score = mod.score_from_config(config) if hasattr(mod, "score_from_config") else {}
-    s = inference.load(workdir, **score)
+    s = inference.load(workdir, **methods.score_from_config(config))
     checkpoint.check_same_config(s.meta["config"], train_lib.defining_config(config), workdir)
     return cls(s.model, s.params, _scoring_mesh(config))
 

@@ -58,6 +58,12 @@ def from_spec(spec: dict, score: dict | None = None):
   return build(spec["method"], hp, spec["dims"], spec["length"], score)
 
 
+def score_from_config(config) -> dict:
+  """The configured method's score settings from config.eval ({} for a method without any)."""
+  m = module(config.model.method)
+  return m.score_from_config(config) if hasattr(m, "score_from_config") else {}
+
+
 def from_config(config, dims: dict):
   """The configured method's Model for windows with these channel dims (config.model, config.diffusion,
   and config.eval for the score settings)."""
@@ -67,5 +73,4 @@ def from_config(config, dims: dict):
     hp = m.hp_from_config(config)
   else:
     hp = {k: v for k, v in config.model.to_dict().items() if k != "method"}
-  score = m.score_from_config(config) if hasattr(m, "score_from_config") else None
-  return build(key, hp, dims, config.data.window, score)
+  return build(key, hp, dims, config.data.window, score_from_config(config))
