@@ -23,10 +23,12 @@ import time
 import jax
 import numpy as np
 
+from anofjax.data import real
+
 METHODS = ("iforest", "conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer", "imdiffusion",
            "ablation", "anofdiff")
-TASKS = ("placement", "prying", "socket", "nut")  # the default: the simulated tasks
-REAL_TASKS = ("uci_robot", "ipa_unscrewing")  # anofjax/data/real.py
+TASKS = ("placement", "prying", "socket", "nut")  # the default: the simulated tasks, in the paper's order
+REAL_TASKS = real.DATASETS
 METRICS = ("F1_c", "F1_best", "AUROC")
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from anofjax.data import episodes as episodes_lib
 from anofjax.data import rotations
 
-SPLITS = ("train", "calibration", "test")
+SPLITS = episodes_lib.SPLITS
 F32_MAX = float(np.finfo(np.float32).max)
 
 

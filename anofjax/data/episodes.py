@@ -24,6 +24,9 @@ import zipfile
 
 import numpy as np
 
+# The three splits of the paper's protocol, in every source: training, calibration (normal runs that set
+# the threshold), test (normal and anomalous runs).
+SPLITS = ("train", "calibration", "test")
 ARRAYS = ("force", "state", "cond", "label", "episode_ends", "episode_kind", "anomaly_onset",
           "anomaly_duration", "anomaly_magnitude")
 OPTIONAL = ("anomaly_onset", "anomaly_duration", "anomaly_magnitude")

@@ -26,7 +26,7 @@ import os
 from anofjax.data import episodes as episodes_lib
 
 DATASETS = ("uci_robot", "ipa_unscrewing")
-SPLITS = ("train", "calibration", "test")
+SPLITS = episodes_lib.SPLITS
 ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "datasets")
 
 

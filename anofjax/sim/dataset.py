@@ -11,7 +11,7 @@ import os
 
 from anofjax.data import episodes as episodes_lib
 
-SPLITS = ("train", "calibration", "test")
+SPLITS = episodes_lib.SPLITS
 # (normal, anomalous) episodes per split: enough distinct episodes for the paper's 20,000 / 7,000 /
 # 5,000 windows (L = 64 at 100 Hz, ~5-8 s episodes give ~500 windows each at stride 1).
 DEFAULT_EPISODES = {"train": (50, 0), "calibration": (20, 0), "test": (20, 40)}
