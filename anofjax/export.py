@@ -94,7 +94,7 @@ def export_workdir(workdir: str, path: str, streams: int = 1, **score) -> dict:
   if s.threshold is None:
     raise ValueError(f"{workdir}: online.json's threshold was calibrated with score settings "
                      f"{inference.calibration_score(calib, s.meta)}, not {s.score}; calibrate with these "
-                     "settings first (python -m anofjax.online_eval) or export with the calibrated ones")
+                     "settings first (python -m anofjax.online_eval --timesteps ...) or export with the calibrated ones")
   meta = dict(threshold=calib["threshold"], rule=calib["rule"], calibration_runs=calib["calibration_runs"],
               scorer=s.name, timesteps=list(s.score.get("timesteps", [])), score=s.score,
               method=s.meta["spec"]["method"], step=s.step, scaler=scaling.to_json(s.params["scaler"]))

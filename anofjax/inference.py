@@ -35,9 +35,9 @@ class Scorer:
   params: {"net": EMA network params, "scaler": min-max constants}, the first argument of fn.
   name: which of the method's scorers fn is (e.g. AnoF-Diff's "parallel").
   score: the score settings fn was built with (e.g. {"timesteps": [1, 10, ...], ...}).
-  threshold: tau from THRESHOLD_FILE when the workdir was calibrated (anofjax.online_eval) with these
-    score settings, else None (a tau of another K is no threshold for this score); calibration: that
-    file's content (rule, runs, score settings, ...).
+  threshold: tau from THRESHOLD_FILE when the workdir was calibrated (anofjax.online_eval) with this
+    scorer and these score settings, else None (a tau of another K, or of the iterative score, is no
+    threshold for this one); calibration: that file's content (rule, runs, scorer, score settings, ...).
   """
 
   fn: Callable
@@ -84,7 +84,10 @@ def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
     raise ValueError(f"{workdir}: method {model.name!r} has scorers {list(model.scorers)}, not {name!r}")
   spec = model.spec
   calibration = read_calibration(workdir)
-  calibrated_alike = calibration is not None and calibration_score(calibration, restored["meta"]) == model.score
+  # A tau holds only for the scorer and score settings it was calibrated with (older files: the defaults).
+  calibrated_alike = (calibration is not None and calibration.get("scorer", next(iter(model.scorers))) == name
+                      and methods.same_scores(spec["method"], calibration_score(calibration, restored["meta"]),
+                                              model.score))
   return Scorer(fn=scoring.raw_score_fn(model.scorers[name], spec["length"], spec["dims"]),
                 params=restored["params"], length=spec["length"], dims=dict(spec["dims"]), name=name,
                 score=dict(model.score), model=model, meta=restored["meta"], step=restored["step"],

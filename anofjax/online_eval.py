@@ -1,6 +1,6 @@
 """Online evaluation of a trained workdir, the way the robot would run it (paper Algorithm 1).
 
-python -m anofjax.online_eval --workdir runs/socket [--runs 3] [--rule max] [--false-alarm-rate 0.01]
+python -m anofjax.online_eval --workdir runs/socket [--runs 3] [--rule max] [--false-alarm-rate 0.01] [--timesteps 1 10 20]
 
 1. Calibrate: stream the first `--runs` normal episodes of the calibration split and set tau by each
    rule of `online.calibrate` (the paper's online rule is "max" over three normal runs).
@@ -155,8 +155,11 @@ def main(argv=None) -> None:
   ap.add_argument("--k-std", type=float, default=0.5)
   ap.add_argument("--false-alarm-rate", type=float, default=0.01, help="per window, for the quantile rule")
   ap.add_argument("--seed", type=int, default=0)
+  ap.add_argument("--timesteps", type=int, nargs="+", default=None,
+                  help="AnoF-Diff's K noise levels, e.g. --timesteps 1 10 20 (default: the method's)")
   args = ap.parse_args(argv)
-  r = run(args.workdir, args.runs, args.rule, args.k_std, args.false_alarm_rate, args.seed)
+  score = {} if args.timesteps is None else {"timesteps": tuple(args.timesteps)}
+  r = run(args.workdir, args.runs, args.rule, args.k_std, args.false_alarm_rate, args.seed, **score)
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 
 

@@ -4,7 +4,7 @@ python -m anofjax.replay --workdir runs/socket --episode 25 --out docs/replay-so
 
 The episodes come from the workdir's own data config (simulated, CSV or a shipped dataset).
 
-Threshold: the one `python -m anofjax.online_eval` saved in the workdir (online.json) if there is one;
+Threshold: the one `python -m anofjax.online_eval` saved in the workdir (online.json) for this scorer, if any;
 otherwise, or with `--rule`, calibrated here: by default the paper's online rule, the maximum score
 over `--calibration-runs` normal calibration episodes streamed the same way.
 """
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 import matplotlib
 
@@ -54,9 +53,9 @@ def main(argv=None) -> None:
   task = restored.meta["config"]["data"]["task"]
   offline = json.load(open(f"{args.workdir}/eval.json"))["rows"][0]  # its threshold is drawn too
   det = online.StreamingDetector(fn, params, length, dims, threshold=np.inf, seed=args.seed)
-  if args.rule is None and os.path.exists(os.path.join(args.workdir, online_eval.ONLINE_FILE)):
-    saved = online_eval.load_threshold(args.workdir)
-    tau, rule, runs = saved["threshold"], saved["rule"], saved["calibration_runs"]
+  if args.rule is None and restored.threshold is not None:  # calibrated for this scorer and settings
+    saved = restored.calibration
+    tau, rule, runs = restored.threshold, saved["rule"], saved["calibration_runs"]
   else:
     rule, runs = args.rule or "max", args.calibration_runs
     cal = [stream_episode(det, eps["calibration"].episode(i)) for i in range(runs)]
@@ -72,7 +71,8 @@ def main(argv=None) -> None:
     ax[0].plot(t, ep["force"][:, c], lw=0.8, label=n)
   for c, n in enumerate(test.meta["force_names"][3:6]):
     ax[1].plot(t, ep["force"][:, 3 + c], lw=0.8, label=n)
-  ax[2].plot(t, s, color="k", lw=1, label="score (parallel, K=10)")
+  k = f", K={len(restored.score['timesteps'])}" if "timesteps" in restored.score else ""
+  ax[2].plot(t, s, color="k", lw=1, label=f"score ({restored.name}{k})")
   ax[2].axhline(tau, color="tab:red", ls="--", label=f"tau ({rule} of {runs} normal runs)")
   ax[2].axhline(offline["threshold"], color="tab:gray", ls=":", label="offline tau (mean + 0.5 std)")
   for a in ax:

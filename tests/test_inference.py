@@ -80,3 +80,20 @@ def test_the_package_exposes_load_scorer_and_inference_at_the_top_level():
   assert callable(anofjax.load_scorer) and anofjax.inference.load_scorer.__module__ == "anofjax.inference"
   with pytest.raises(AttributeError, match="no attribute 'nope'"):
     anofjax.nope  # noqa: B018
+
+
+def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_with(smoke_run, tmp_path):
+  """online.json's tau comes with the scorer: same scorer and settings (another chunk size too, which
+  does not change scores) -> tau; the iterative scorer or another K -> None, not a tau of another score."""
+  _, workdir, _ = smoke_run
+  wd = shutil.copytree(workdir, tmp_path / "wd")
+  default = anofjax.inference.load(str(wd))
+  (wd / "online.json").write_text(json.dumps(dict(threshold=0.5, rule="max", calibration_runs=3,
+                                                  scorer="parallel", score=default.score)))
+  assert anofjax.inference.load(str(wd)).threshold == 0.5
+  assert anofjax.inference.load(str(wd), score_chunk=0).threshold == 0.5
+  assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
+  assert anofjax.inference.load(str(wd), scorer="iterative").threshold is None
+  (wd / "online.json").write_text(json.dumps(dict(threshold=0.5, rule="max", calibration_runs=3)))  # older file
+  assert anofjax.inference.load(str(wd)).threshold == 0.5
+  assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None

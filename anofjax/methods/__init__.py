@@ -58,6 +58,14 @@ def from_spec(spec: dict, score: dict | None = None):
   return build(spec["method"], hp, spec["dims"], spec["length"], score)
 
 
+def same_scores(key: str, a: dict, b: dict) -> bool:
+  """Whether score settings a and b give the same scores (they differ at most in the module's
+  SCORE_INVARIANT settings), so that a threshold calibrated with one holds for the other."""
+  skip = set(getattr(module(key), "SCORE_INVARIANT", ()))
+  strip = lambda d: {k: v for k, v in d.items() if k not in skip}
+  return strip(a) == strip(b)
+
+
 def score_from_config(config) -> dict:
   """The configured method's score settings from config.eval ({} for a method without any)."""
   m = module(config.model.method)
