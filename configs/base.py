@@ -9,6 +9,8 @@
 
 import ml_collections
 
+from anofjax.methods import anofdiff
+
 VARIANTS = ("smoke", "ablation", "paper", "online")
 
 
@@ -37,16 +39,18 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
     d.n_train = d.n_calibration = d.n_test = 0
 
   c.model = m = ml_collections.ConfigDict()
+  # AnoF-Diff's defaults live in anofjax/methods/anofdiff.py (DEFAULTS, SCORE_DEFAULTS): one source.
+  hp, score = anofdiff.DEFAULTS, anofdiff.SCORE_DEFAULTS
   m.method = "anofdiff"  # a key of anofjax.methods.MODULES, or "iforest"
-  m.diffuse = "force"  # "force": AnoF-Diff, p(f | x, c); "all": ablation
-  m.down_dims = (32, 64, 128)
-  m.kernel_size = 5
-  m.groups = 8
-  m.time_embed_dim = 64
+  m.diffuse = hp["diffuse"]  # "force": AnoF-Diff, p(f | x, c); "all": ablation
+  m.down_dims = tuple(hp["down_dims"])
+  m.kernel_size = hp["kernel_size"]
+  m.groups = hp["groups"]
+  m.time_embed_dim = hp["time_embed_dim"]
 
   c.diffusion = df = ml_collections.ConfigDict()
-  df.num_steps = 100
-  df.beta_schedule = "cosine"
+  df.num_steps = hp["num_steps"]
+  df.beta_schedule = hp["beta_schedule"]
 
   c.train = t = ml_collections.ConfigDict()
   t.steps = 3000
@@ -61,16 +65,16 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   t.log_every = 50
 
   c.eval = e = ml_collections.ConfigDict()
-  e.timesteps = (1, 10, 20, 30, 40, 50, 60, 70, 80, 90)  # K = 10, as in the paper
-  e.target = "posterior_mean"  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
+  e.timesteps = tuple(score["timesteps"])  # K = 10, as in the paper: 1, 10, 20, ..., 90
+  e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
   e.batch_size = 256
-  e.score_chunk = 32  # windows per network call inside the parallel scorer (0: all; docs/performance.md)
-  e.score_dtype = "float32"  # or "bfloat16": the network in bfloat16 (for GPUs; a CPU computes it in f32)
+  e.score_chunk = score["score_chunk"]  # windows per network call inside the parallel scorer (0: all)
+  e.score_dtype = score["score_dtype"]  # or "bfloat16": the network in bfloat16 (GPUs; a CPU computes f32)
   e.seed = 0
   e.iterative = True
-  e.iterative_start = 100  # the full reverse chain, as in the paper
-  e.iterative_clip = 1.0  # clip each step's x0 prediction to the scaled range (0 = off)
+  e.iterative_start = score["iterative_start"]  # the full reverse chain, as in the paper
+  e.iterative_clip = score["iterative_clip"]  # clip each step's x0 prediction to the scaled range (0 = off)
   e.iterative_windows = 1000  # per split; the chain costs T / K = 10x the parallel score
   e.default_only = False  # score with the method's default (first) scorer only, not its alternatives
 
@@ -88,12 +92,12 @@ IFOREST = {"n_estimators": 100, "max_samples": "auto"}
 TASKS = ("placement", "prying", "socket", "nut") + tuple(REAL)
 
 
+IFOREST_SMOKE = {"n_estimators": 20}
+
+
 def _smoke_model(c: ml_collections.ConfigDict) -> None:
-  if c.model.method == "anofdiff":
-    c.model.down_dims = (16, 32)
-    c.model.time_embed_dim = 32
-  elif c.model.method == "iforest":
-    c.model.n_estimators = 20
+  if c.model.method == "iforest":
+    c.model.update(IFOREST_SMOKE)
   else:
     from anofjax import methods
 
