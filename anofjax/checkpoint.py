@@ -91,7 +91,7 @@ def set_aside(workdir: str, steps) -> None:
 
 
 def resume(workdir: str, save_every: int, state, config: dict):
-  """(manager, meta or None, state) to train on from the workdir's newest intact checkpoint.
+  """(manager, state) to train on: the workdir's newest intact checkpoint, or `state` if it has none.
 
   config: the run's defining config; a checkpoint of another one is a ConfigMismatchError (checked
   before its state is read, whose shapes may differ). Damaged newer steps are set aside (with a
@@ -103,14 +103,14 @@ def resume(workdir: str, save_every: int, state, config: dict):
   def restore(step):
     meta = restore_meta(mngr, step)
     check_same_config(meta["config"], config, workdir)
-    return meta, restore_state(mngr, step, state)
+    return restore_state(mngr, step, state)
 
-  step, out, damaged = restore_newest_intact(mngr, workdir, restore)
+  step, restored, damaged = restore_newest_intact(mngr, workdir, restore)
   if damaged:
     mngr.close()
     set_aside(workdir, damaged)
     mngr = manager(workdir, save_every)
-  return (mngr, None, state) if step is None else (mngr, *out)
+  return mngr, state if step is None else restored
 
 
 # Settings that cannot change what is trained (the simulator's output does not depend on its process

@@ -14,3 +14,13 @@ def at_least_one(text: str) -> int:
   if n < 1:
     raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
   return n
+
+
+def add_timesteps(ap: argparse.ArgumentParser) -> None:
+  ap.add_argument("--timesteps", type=int, nargs="+", default=None,
+                  help="AnoF-Diff's K noise levels, e.g. --timesteps 1 10 20 (default: the method's)")
+
+
+def score_settings(args: argparse.Namespace) -> dict:
+  """The score settings given on the command line (for anofjax.inference.load)."""
+  return {} if args.timesteps is None else {"timesteps": tuple(args.timesteps)}

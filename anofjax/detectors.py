@@ -88,7 +88,7 @@ class IForestDetector:
 
   def score(self, windows, scorer, key, batch_size=256):
     del scorer, key, batch_size  # deterministic once fitted
-    bad = np.flatnonzero(~scoring.finite_windows({r: np.asarray(windows[r]) for r in scoring.ROLES}))
+    bad = np.flatnonzero(~scoring.finite_windows(windows))
     if len(bad):
       raise ValueError(f"{scoring.describe_nonfinite(windows, bad)}; drop or repair those samples before scoring")
     return -self.forest.score_samples(self.features(self.scaler, windows)).astype(np.float32)

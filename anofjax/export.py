@@ -108,10 +108,9 @@ def main(argv=None) -> None:
   ap.add_argument("--out", required=True)
   ap.add_argument("--streams", type=cli_args.at_least_one, default=1,
                   help="windows per call (robots scored together)")
-  ap.add_argument("--timesteps", type=int, nargs="+", default=None,
-                  help="AnoF-Diff's K noise levels, e.g. --timesteps 1 10 20 (default: the method's)")
+  cli_args.add_timesteps(ap)
   args = ap.parse_args(argv)
-  score = {} if args.timesteps is None else {"timesteps": tuple(args.timesteps)}
+  score = cli_args.score_settings(args)
   meta = export_workdir(args.workdir, args.out, args.streams, **score)
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 

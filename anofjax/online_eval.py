@@ -155,10 +155,9 @@ def main(argv=None) -> None:
   ap.add_argument("--k-std", type=float, default=0.5)
   ap.add_argument("--false-alarm-rate", type=float, default=0.01, help="per window, for the quantile rule")
   ap.add_argument("--seed", type=int, default=0)
-  ap.add_argument("--timesteps", type=int, nargs="+", default=None,
-                  help="AnoF-Diff's K noise levels, e.g. --timesteps 1 10 20 (default: the method's)")
+  cli_args.add_timesteps(ap)
   args = ap.parse_args(argv)
-  score = {} if args.timesteps is None else {"timesteps": tuple(args.timesteps)}
+  score = cli_args.score_settings(args)
   r = run(args.workdir, args.runs, args.rule, args.k_std, args.false_alarm_rate, args.seed, **score)
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 

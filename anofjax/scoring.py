@@ -42,14 +42,14 @@ NONFINITE_SCORE = float("inf")
 ROLES = ("force", "state", "cond")
 
 
-def finite_windows(windows: dict):
-  """[N] bool: every sample of the window's force [N, L, Df], state [N, L, Ds] and cond [N, Dc] is finite."""
-  xp = jnp if any(isinstance(windows[r], jax.Array) for r in ROLES) else np
-  ok = xp.ones(windows["force"].shape[0], bool)
-  for r in ROLES:
-    a = windows[r]
-    ok = ok & xp.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
-  return ok
+def _all_finite(finite: dict, xp):
+  """[N] bool from per-sample masks {role: [N, ...]}: every sample of the window is finite."""
+  return xp.stack([finite[r].reshape(finite[r].shape[0], -1).all(axis=1) for r in ROLES]).all(axis=0)
+
+
+def finite_windows(windows: dict) -> np.ndarray:
+  """[N] bool on the host: every sample of force [N, L, Df], state [N, L, Ds], cond [N, Dc] is finite."""
+  return _all_finite({r: np.isfinite(np.asarray(windows[r])) for r in ROLES}, np)
 
 
 def raw_score_fn(scaled_score_fn, length: int, dims: dict):
@@ -61,8 +61,9 @@ def raw_score_fn(scaled_score_fn, length: int, dims: dict):
 
   def score_fn(params, windows, key):
     check_windows(length, dims, windows)
-    ok = finite_windows({r: jnp.asarray(windows[r]) for r in ROLES})
-    clean = {r: jnp.where(jnp.isfinite(windows[r]), windows[r], 0.0) for r in ROLES}
+    finite = {r: jnp.isfinite(windows[r]) for r in ROLES}
+    ok = _all_finite(finite, jnp)
+    clean = {r: jnp.where(finite[r], windows[r], 0.0) for r in ROLES}
     s = scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], clean), key)
     return jnp.where(ok & jnp.isfinite(s), s, NONFINITE_SCORE)
 
@@ -205,8 +206,7 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
     out[s:s + m] = np.asarray(score_fn(params, chunk, jax.random.fold_in(key, i)))[:m]
   bad = np.flatnonzero(~np.isfinite(out))
   if len(bad):
-    ok = finite_windows({r: np.asarray(windows[r]) for r in ROLES})
-    broken_in = bad[~ok[bad]]
+    broken_in = bad[~finite_windows(windows)[bad]]
     if len(broken_in):
       raise ValueError(f"{describe_nonfinite(windows, broken_in)}: they score {NONFINITE_SCORE} (an alarm); "
                        "drop or repair those samples before evaluating")

@@ -138,7 +138,7 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
   meta = dict(spec=model.spec, config=defining_config(config), scaler=scaling.to_json(scaler))
   os.makedirs(workdir, exist_ok=True)
-  mngr, _, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
+  mngr, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
   start = int(state.step)
   # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
   step_fn = sharding.jit_train_step(
