@@ -31,7 +31,9 @@ def main(argv):
 
 
 def default_workdir(config) -> str:
-  suffix = "-ablation" if config.model.diffuse == "all" else ""
+  """runs/<task> for AnoF-Diff, runs/<task>-ablation for its ablation, runs/<task>-<method> otherwise."""
+  m = config.model
+  suffix = ("-ablation" if m.diffuse == "all" else "") if m.method == "anofdiff" else f"-{m.method}"
   return f"runs/{config.data.task}{suffix}"
 
 

@@ -1,7 +1,7 @@
 """Checkpoints with orbax `CheckpointManager`: train state + the JSON that says what was trained.
 
 Storage only: the state item holds params, EMA params and optimiser state; the JSON item holds the
-model spec, the scaling constants and the config sections that define the result, so a workdir can be
+model recipe, the scaling constants and the config sections that define the result, so a workdir can be
 restored without the config that made it (anofjax/inference.py rebuilds the scorer from it), and a
 workdir made by another config is refused instead of silently resumed. Nothing here knows a method.
 """
@@ -141,7 +141,7 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
 
 def restore(workdir: str) -> dict:
   """{"params", "meta", "step"} from the newest intact checkpoint: the EMA params (single-device arrays)
-  with the scaling constants (numpy) as a plain pytree, and the stored JSON (spec, config, scaler).
+  with the scaling constants (numpy) as a plain pytree, and the stored JSON (recipe, config, scaler).
   Reads only: a workdir without checkpoints is an error, not an empty checkpoints/ folder."""
   path = os.path.abspath(os.path.join(workdir, "checkpoints"))
   if not os.path.isdir(path):
@@ -168,5 +168,7 @@ def restore(workdir: str) -> dict:
   if step is None:
     raise FileNotFoundError(f"{workdir}: no checkpoint found under {path}; train first")
   meta, state = out
+  if "spec" in meta:  # checkpoints written before the recipe had its name
+    meta["recipe"] = meta.pop("spec")
   params = {"net": state["ema_params"], "scaler": scaling.from_json(meta["scaler"])}
   return dict(params=params, meta=meta, step=step)

@@ -1,19 +1,20 @@
 """The paper's comparison (Table I) and speed table (Table III) on the simulated tasks.
 
-python -m anofjax.compare --out results [--tasks socket nut] [--methods conv_ae anofdiff] [--seeds 0 1 2]
-                          [--variant smoke] [--workdir runs/compare]
+python -m anofjax.compare --out=results [--tasks=socket,nut] [--methods=conv_ae,anofdiff] [--seeds=0,1,2]
+                          [--variant=smoke] [--workdir=runs/compare] [--config.train.steps=400 ...]
 
 Every (method, task, seed) is fitted and evaluated through the same `train_and_evaluate` (a finished
 workdir is reused), then the rows are aggregated to mean ± std over seeds and written as
-`comparison.md` / `comparison.csv`, the best mean of each column in bold. `speed.json` / `speed.md`
-time one batch of the same size for Anomaly Transformer, ImDiffusion and AnoF-Diff (iterative,
-parallel), measured in one process on one machine, which is named.
+`comparison.md` / `comparison.csv`, the best mean of each column in bold. `--config.*` overrides the
+data, train and eval settings of every run. `speed.json` / `speed.md` time one batch of the same size
+for Anomaly Transformer, ImDiffusion and AnoF-Diff (iterative, parallel), measured in one process on
+one machine, which is named. Run it from the repository root: the runs' configs are its configs/.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
+import dataclasses
 import json
 import os
 import platform
@@ -21,44 +22,76 @@ import sys
 import time
 
 import jax
+import ml_collections
 import numpy as np
+from absl import flags
+from ml_collections import config_flags
 
+from anofjax import cli
 from anofjax.data import real
 
-METHODS = ("iforest", "conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer", "imdiffusion",
-           "ablation", "anofdiff")
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+  """One method of the table: its config items, whether every scorer is tabulated (AnoF-Diff's parallel
+  and iterative) or the default only, and at most how many seeds it runs (None: all)."""
+
+  items: str
+  all_scorers: bool = False
+  max_seeds: int | None = None
+
+
+# The rows of Table I in the paper's order, each run in WORKDIR/<name>/<task>/seed<s>. The paper reports
+# iForest, deterministic given its seed, once.
+ENTRIES = {
+    "iforest": Entry("method=iforest", max_seeds=1),
+    **{m: Entry(f"method={m}") for m in ("conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",
+                                          "imdiffusion")},
+    "ablation": Entry("method=anofdiff,ablation", all_scorers=True),
+    "anofdiff": Entry("method=anofdiff", all_scorers=True),
+}
+METHODS = tuple(ENTRIES)
 TASKS = ("placement", "prying", "socket", "nut")  # the default: the simulated tasks, in the paper's order
 REAL_TASKS = real.DATASETS
 METRICS = ("F1_c", "F1_best", "AUROC")
+# The sections --config.* may override: those every method shares.
+SHARED = ("data", "train", "eval", "parallel")
 
 
-def get_config(method: str, task: str, variant: str = ""):
+def _base():
   try:  # configs/ live at the repository root, which `python -m` puts on the path when run from there
     from configs import base
   except ModuleNotFoundError as e:
     raise SystemExit("python -m anofjax.compare reads the repository's configs/: run it from the repository "
                      f"root (the current directory is {os.getcwd()})") from e
-
-  if method in ("anofdiff", "ablation"):
-    arg = ",".join(a for a in (variant, "ablation" if method == "ablation" else "") if a)
-    return base.apply_variants(base.get_base_config(task), arg)
-  return base.get_method_config(method, ",".join(a for a in (task, variant) if a))
+  return base
 
 
-def _set(config, assignments) -> None:
-  """Apply KEY=VALUE overrides (e.g. train.steps=100); an unknown key is an error."""
-  for a in assignments or ():
-    key, _, value = a.partition("=")
-    *path, leaf = key.split(".")
-    node = config
-    for p in path:
-      node = getattr(node, p)
-    old = getattr(node, leaf)  # raises on an unknown key
-    setattr(node, leaf, type(old)(json.loads(value)) if not isinstance(old, str) else value)
+def get_config(method: str, task: str, variant: str = "", overrides: dict | None = None):
+  """The config of one table entry on one task (configs/base.py's grammar), with flat overrides such
+  as {"train.steps": 400} applied."""
+  items = ",".join(a for a in (ENTRIES[method].items, f"task={task}", variant) if a)
+  config = _base().get_config(items)
+  if overrides:
+    config.unlock()
+    for key, value in overrides.items():
+      *path, leaf = key.split(".")
+      node = config
+      for p in path:
+        node = getattr(node, p)
+      setattr(node, leaf, value)
+    config.lock()
+  return config
+
+
+def shared_config() -> ml_collections.ConfigDict:
+  """The settings --config.* may override: the shared sections of the default config."""
+  c = _base().get_config("task=placement")
+  return ml_collections.ConfigDict({k: c[k].to_dict() for k in SHARED})
 
 
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
-            overrides=(), finished_only: bool = False) -> list[dict]:
+            overrides: dict | None = None, finished_only: bool = False) -> list[dict]:
   from anofjax import experiment
 
   wd = os.path.join(root, method, task, f"seed{seed}")
@@ -67,21 +100,20 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
     return json.load(open(path))["rows"]
   if finished_only:
     return []
-  config = get_config(method, task, variant)
+  config = get_config(method, task, variant, overrides)
   config.unlock()
   config.train.seed = seed
   config.eval.seed = seed
-  # The table shows AnoF-Diff's two scorers and every other method's default one; alternatives of a
-  # baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
-  config.eval.default_only = method not in ("anofdiff", "ablation")
-  _set(config, overrides)
+  # Alternatives of a baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
+  config.eval.default_only = not ENTRIES[method].all_scorers
   config.lock()
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
 
 
 def row_label(r: dict) -> str | None:
-  """Table row of an eval row: both AnoF-Diff scorers, every other method's default scorer."""
-  if r["method"] in ("AnoF-Diff", "Diffusion ablation"):
+  """Table row of an eval row tagged with its entry: every scorer of an entry that tabulates them all
+  (AnoF-Diff's), the default scorer of every other."""
+  if ENTRIES[r["entry"]].all_scorers:
     return f"{r['method']} ({r['scorer']})"
   return r["method"] if r.get("default", True) else None
 
@@ -129,7 +161,8 @@ def write_tables(agg: dict, tasks, out: str) -> str:
   return md
 
 
-def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 32, repeats: int = 5) -> dict:
+def speed_table(task: str, root: str, variant: str, overrides: dict | None = None, batch: int = 32,
+                repeats: int = 5) -> dict:
   """Median seconds per batch of `batch` windows for each timed scorer, restored from the seed-0 runs."""
   from anofjax import detectors
   from anofjax import sources
@@ -143,10 +176,7 @@ def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 3
     wd = os.path.join(root, method, task, "seed0")
     if not os.path.exists(wd):
       continue
-    config = get_config(method, task, variant)
-    config.unlock()
-    _set(config, overrides)
-    config.lock()
+    config = get_config(method, task, variant, overrides)
     splits = splits or sources.load_splits(config.data, progress=False)
     det = detectors.restore(config, wd)
     name = scorer or det.scorers[0]
@@ -162,42 +192,49 @@ def speed_table(task: str, root: str, variant: str, overrides=(), batch: int = 3
   return out
 
 
+def _define(fv: flags.FlagValues, argv: list[str]) -> None:
+  flags.DEFINE_string("out", None, "where the tables go", required=True, flag_values=fv)
+  flags.DEFINE_list("tasks", list(TASKS), f"comma-separated, of {TASKS + REAL_TASKS}", flag_values=fv)
+  flags.DEFINE_list("methods", list(METHODS), f"comma-separated, of {METHODS}", flag_values=fv)
+  cli.define_int_list("seeds", [0, 1, 2], "comma-separated seeds", fv, lower_bound=0)
+  flags.DEFINE_string("variant", "", "config variant of every run, e.g. smoke", flag_values=fv)
+  flags.DEFINE_string("workdir", "runs/compare", "root of the runs' workdirs", flag_values=fv)
+  flags.DEFINE_bool("progress", True, "progress bars", flag_values=fv)
+  flags.DEFINE_bool("finished_only", False, "train nothing: tabulate the runs that have finished (each cell "
+                    "says its seed count)", flag_values=fv)
+  flags.DEFINE_bool("speed", True, "the speed table (it restores the first task's runs with the --config "
+                    "overrides, which must then be the ones they were trained with)", flag_values=fv)
+  # config_flags reads the --config.* overrides from the full argv it is given here.
+  config_flags.DEFINE_config_dict("config", shared_config(), "overrides of every run, e.g. "
+                                  "--config.train.steps=400", flag_values=fv, sys_argv=argv)
+
+
 def main(argv=None) -> int:
-  ap = argparse.ArgumentParser(prog="python -m anofjax.compare", description=__doc__.split("\n\n")[0])
-  ap.add_argument("--out", required=True)
-  ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS + REAL_TASKS)
-  ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-  ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-  ap.add_argument("--variant", default="", help="e.g. smoke")
-  ap.add_argument("--workdir", default="runs/compare")
-  ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                  help="config override for every run, e.g. --set train.steps=100")
-  ap.add_argument("--no-progress", action="store_true")
-  ap.add_argument("--finished-only", action="store_true",
-                  help="train nothing: tabulate the runs that have finished (each cell says its seed count)")
-  ap.add_argument("--no-speed", action="store_true", help="skip the speed table (it restores the first "
-                  "task's runs with the --set overrides, which must then be the ones they were trained with)")
-  args = ap.parse_args(argv)
-  os.makedirs(args.out, exist_ok=True)
+  prog, argv = "python -m anofjax.compare", cli.args(argv)
+  fv = cli.parse(lambda fv: _define(fv, [prog] + argv), argv, prog, __doc__)
+  for name, values, allowed in (("tasks", fv.tasks, TASKS + REAL_TASKS), ("methods", fv.methods, METHODS)):
+    unknown = [v for v in values if v not in allowed]
+    if unknown or not values:
+      cli.usage_error(prog, f"--{name}: unknown {unknown or 'empty list'}; choose from {allowed}")
+  overrides = config_flags.get_override_values(fv["config"])
+  os.makedirs(fv.out, exist_ok=True)
   results = []
-  for task in args.tasks:
-    for method in args.methods:
-      # iForest is deterministic given its seed too, but the paper reports it once: one seed.
-      for seed in (args.seeds[:1] if method == "iforest" else args.seeds):
-        rows = run_one(method, task, seed, args.variant, args.workdir, not args.no_progress, args.set,
-                       args.finished_only)
-        results += [dict(r, seed=seed, default=(i == 0)) for i, r in enumerate(rows)]
-  with open(os.path.join(args.out, "results.json"), "w") as f:
+  for task in fv.tasks:
+    for method in fv.methods:
+      for seed in fv.seeds[:ENTRIES[method].max_seeds]:
+        rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only)
+        results += [dict(r, seed=seed, entry=method, default=(i == 0)) for i, r in enumerate(rows)]
+  with open(os.path.join(fv.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)
-  print(write_tables(aggregate(results), args.tasks, args.out))
-  if args.no_speed:
+  print(write_tables(aggregate(results), fv.tasks, fv.out))
+  if not fv.speed:
     return 0
-  speed = speed_table(args.tasks[0], args.workdir, args.variant, args.set)
-  with open(os.path.join(args.out, "speed.json"), "w") as f:
+  speed = speed_table(fv.tasks[0], fv.workdir, fv.variant, overrides)
+  with open(os.path.join(fv.out, "speed.json"), "w") as f:
     json.dump(speed, f, indent=1)
   md = "| one batch of %d windows on %s | seconds |\n|---|---|\n" % (speed["batch"], speed["machine"])
   md += "".join(f"| {r['method']} | {r['seconds_per_batch']:.4f} |\n" for r in speed["rows"])
-  with open(os.path.join(args.out, "speed.md"), "w") as f:
+  with open(os.path.join(fv.out, "speed.md"), "w") as f:
     f.write(md)
   print(md)
   return 0

@@ -1,8 +1,8 @@
 """The detector interface that evaluation sees: fit on training windows, score windows, save/restore.
 
-Every method of the comparison is a `Detector`. Learned methods are a `Model` (anofjax/methods) fitted
-by the project's trainer and checkpointed with orbax (`NeuralDetector`); iForest is fitted by
-scikit-learn and pickled (`IForestDetector`). `fit(config, workdir, splits)` picks the right one.
+Every method of the comparison (anofjax/methods) is a `Detector`. A learned method's `Model` is fitted by
+the project's trainer and checkpointed with orbax (`NeuralDetector`); a method fitted by its own library
+(iForest, scikit-learn) is pickled (`FittedDetector`). `fit(config, workdir, splits)` picks the right one.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class NeuralDetector:
   def __init__(self, model: Model, params: dict, mesh=None):
     self.model, self.mesh = model, mesh
     self.name, self.scorers = model.name, tuple(model.scorers)
-    spec = model.spec
-    raw = {k: scoring.raw_score_fn(fn, spec["length"], spec["dims"]) for k, fn in model.scorers.items()}
+    recipe = model.recipe
+    raw = {k: scoring.raw_score_fn(fn, recipe["length"], recipe["dims"]) for k, fn in model.scorers.items()}
     if mesh is None:
       self.params, self._fns = params, {k: jax.jit(fn) for k, fn in raw.items()}
     else:
@@ -70,58 +70,55 @@ def _scoring_mesh(config):
   return sharding.make_mesh(min(config.parallel.devices, jax.local_device_count()), local=True)
 
 
-class IForestDetector:
-  """Isolation Forest (Liu et al., 2008) on flattened, min-max scaled windows of all channels."""
+class FittedDetector:
+  """A method fitted by its own library (`methods.is_fitted`, e.g. iForest), pickled with its scaling
+  constants in WORKDIR/<method>.pkl."""
 
-  name, scorers = "iForest", ("default",)
-  FILE = "iforest.pkl"
-
-  def __init__(self, forest, scaler: dict):
-    self.forest, self.scaler = forest, scaler
-
-  @staticmethod
-  def features(scaler: dict, windows: dict) -> np.ndarray:
-    s = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, windows).items()}
-    n, length = s["force"].shape[:2]
-    cond = np.repeat(s["cond"][:, None, :], length, axis=1)
-    return np.concatenate([s["force"], s["state"], cond], -1).reshape(n, -1)
+  def __init__(self, key: str, fitted, scaler: dict):
+    self.key, self.fitted, self.scaler = key, fitted, scaler
+    m = methods.module(key)
+    self.name, self.scorers, self._score = m.NAME, tuple(m.SCORERS), m.score
 
   def score(self, windows, scorer, key, batch_size=256):
     del scorer, key, batch_size  # deterministic once fitted
     bad = np.flatnonzero(~scoring.finite_windows(windows))
     if len(bad):
       raise ValueError(f"{scoring.describe_nonfinite(windows, bad)}; drop or repair those samples before scoring")
-    return -self.forest.score_samples(self.features(self.scaler, windows)).astype(np.float32)
+    scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(self.scaler, windows).items()}
+    return self._score(self.fitted, scaled)
+
+  @staticmethod
+  def path(config, workdir: str) -> str:
+    return os.path.join(workdir, f"{config.model.method}.pkl")
 
   @classmethod
-  def fit(cls, config, workdir, splits, progress=True) -> "IForestDetector":
-    from sklearn.ensemble import IsolationForest
-
-    path = os.path.join(workdir, cls.FILE)
+  def fit(cls, config, workdir, splits, progress=True) -> "FittedDetector":
+    del progress  # one library call
+    path = cls.path(config, workdir)
     if os.path.exists(path):
       return cls.restore(config, workdir)
+    key = config.model.method
     w = splits["train"]
     scaler = scaling.fit_windows(w.force, w.state, w.cond)
-    hp = config.model
-    forest = IsolationForest(n_estimators=hp.n_estimators, max_samples=hp.max_samples,
-                             random_state=config.train.seed).fit(
-        cls.features(scaler, w.roles()))
+    scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, w.roles()).items()}
+    fitted = methods.module(key).fit(methods.hp_from_config(config), scaled, config.train.seed)
     os.makedirs(workdir, exist_ok=True)
     with open(path + ".tmp", "wb") as f:
-      pickle.dump({"forest": forest, "scaler": scaler, "config": train_lib.defining_config(config)}, f)
+      pickle.dump({"method": key, "fitted": fitted, "scaler": scaler, "config": train_lib.defining_config(config)}, f)
     os.replace(path + ".tmp", path)
-    return cls(forest, scaler)
+    return cls(key, fitted, scaler)
 
   @classmethod
-  def restore(cls, config, workdir) -> "IForestDetector":
-    with open(os.path.join(workdir, cls.FILE), "rb") as f:
+  def restore(cls, config, workdir) -> "FittedDetector":
+    with open(cls.path(config, workdir), "rb") as f:
       d = pickle.load(f)
     checkpoint.check_same_config(d["config"], train_lib.defining_config(config), workdir)
-    return cls(d["forest"], d["scaler"])
+    # Files written before the method contract held iForest's forest under "forest".
+    return cls(config.model.method, d["fitted"] if "fitted" in d else d["forest"], d["scaler"])
 
 
 def _kind(config: ml_collections.ConfigDict):
-  return IForestDetector if config.model.method == "iforest" else NeuralDetector
+  return FittedDetector if methods.is_fitted(config.model.method) else NeuralDetector
 
 
 def fit(config, workdir: str, splits: dict, progress: bool = True) -> Detector:

@@ -6,13 +6,12 @@ File layout (a zip): `scorer.stablehlo` (jax.export serialisation) and `meta.jso
 SHA-256 of the StableHLO (format "anofjax-scorer-v2"): `load` refuses a damaged file, which could
 otherwise load and score NaN, and warns that a v1 file (no checksum) cannot be verified.
 
-python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams 1] [--timesteps 1 10 20]
+python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams=1] [--timesteps=1,10,20]
 exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import warnings
@@ -22,8 +21,9 @@ import zlib
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import flags
 
-from anofjax import cli_args
+from anofjax import cli
 
 
 FORMAT = "anofjax-scorer-v2"
@@ -40,9 +40,9 @@ def export_scorer(score_fn, params, batch: int, length: int, dims: dict, path: s
   _check_streams(batch)
   fn = jax.jit(lambda force, state, cond, key: score_fn(params, {"force": force, "state": state, "cond": cond},
                                                         key))
-  spec = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)
-  exp = jax.export.export(fn)(spec(batch, length, dims["force"]), spec(batch, length, dims["state"]),
-                              spec(batch, dims["cond"]), jax.ShapeDtypeStruct((2,), jnp.uint32))
+  shape = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)
+  exp = jax.export.export(fn)(shape(batch, length, dims["force"]), shape(batch, length, dims["state"]),
+                              shape(batch, dims["cond"]), jax.ShapeDtypeStruct((2,), jnp.uint32))
   payload = bytes(exp.serialize())
   info = dict(meta, batch=batch, length=length, dims=dict(dims), format=FORMAT,
               sha256=hashlib.sha256(payload).hexdigest())
@@ -97,21 +97,23 @@ def export_workdir(workdir: str, path: str, streams: int = 1, **score) -> dict:
                      "settings first (python -m anofjax.online_eval --timesteps ...) or export with the calibrated ones")
   meta = dict(threshold=calib["threshold"], rule=calib["rule"], calibration_runs=calib["calibration_runs"],
               scorer=s.name, timesteps=list(s.score.get("timesteps", [])), score=s.score,
-              method=s.meta["spec"]["method"], step=s.step, scaler=scaling.to_json(s.params["scaler"]))
+              method=s.meta["recipe"]["method"], step=s.step, scaler=scaling.to_json(s.params["scaler"]))
   export_scorer(s.fn, s.params, streams, s.length, s.dims, path, meta)
   return meta
 
 
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_string("workdir", None, "trained workdir (calibrated by python -m anofjax.online_eval)",
+                      required=True, flag_values=fv)
+  flags.DEFINE_string("out", None, "the file to write, e.g. socket.anofjax", required=True, flag_values=fv)
+  flags.DEFINE_integer("streams", 1, "windows per call (robots scored together)", lower_bound=1,
+                       flag_values=fv)
+  cli.define_timesteps(fv)
+
+
 def main(argv=None) -> None:
-  ap = argparse.ArgumentParser(prog="python -m anofjax.export", description=__doc__.split("\n\n")[0])
-  ap.add_argument("--workdir", required=True)
-  ap.add_argument("--out", required=True)
-  ap.add_argument("--streams", type=cli_args.at_least_one, default=1,
-                  help="windows per call (robots scored together)")
-  cli_args.add_timesteps(ap)
-  args = ap.parse_args(argv)
-  score = cli_args.score_settings(args)
-  meta = export_workdir(args.workdir, args.out, args.streams, **score)
+  fv = cli.parse(_define, argv, "python -m anofjax.export", __doc__)
+  meta = export_workdir(fv.workdir, fv.out, fv.streams, **cli.score_settings(fv))
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 
 

@@ -1,6 +1,6 @@
 """Restore a trained workdir into a scorer: the one path from a checkpoint to scores.
 
-`load(workdir, **score)` rebuilds the method from the checkpoint's spec (what defines the parameters)
+`load(workdir, **score)` rebuilds the method from the checkpoint's recipe (what defines the parameters)
 plus score settings given now, so a workdir trained with K = 10 noise levels can be scored with
 `timesteps=(1, 10, 20)`, another chunk or dtype, without retraining. Every entry point (evaluate.py,
 `anofjax.load_scorer`, export, online evaluation, replay, the benchmarks) goes through it, so a
@@ -67,7 +67,7 @@ def calibration_score(calibration: dict, meta: dict) -> dict:
   method's defaults, the only settings they could have had)."""
   if "score" in calibration:
     return calibration["score"]
-  return methods.from_spec(meta["spec"]).score
+  return methods.from_recipe(meta["recipe"]).score
 
 
 def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
@@ -78,18 +78,18 @@ def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
     score_dtype="bfloat16" (AnoF-Diff; see anofjax.methods.anofdiff.SCORE_DEFAULTS).
   """
   restored = checkpoint.restore(workdir)
-  model = methods.from_spec(restored["meta"]["spec"], score)
+  model = methods.from_recipe(restored["meta"]["recipe"], score)
   name = scorer or next(iter(model.scorers))
   if name not in model.scorers:
     raise ValueError(f"{workdir}: method {model.name!r} has scorers {list(model.scorers)}, not {name!r}")
-  spec = model.spec
+  recipe = model.recipe
   calibration = read_calibration(workdir)
   # A tau holds only for the scorer and score settings it was calibrated with (older files: the defaults).
   calibrated_alike = (calibration is not None and calibration.get("scorer", next(iter(model.scorers))) == name
-                      and methods.same_scores(spec["method"], calibration_score(calibration, restored["meta"]),
+                      and methods.same_scores(recipe["method"], calibration_score(calibration, restored["meta"]),
                                               model.score))
-  return Scorer(fn=scoring.raw_score_fn(model.scorers[name], spec["length"], spec["dims"]),
-                params=restored["params"], length=spec["length"], dims=dict(spec["dims"]), name=name,
+  return Scorer(fn=scoring.raw_score_fn(model.scorers[name], recipe["length"], recipe["dims"]),
+                params=restored["params"], length=recipe["length"], dims=dict(recipe["dims"]), name=name,
                 score=dict(model.score), model=model, meta=restored["meta"], step=restored["step"],
                 threshold=float(calibration["threshold"]) if calibrated_alike else None,
                 calibration=calibration)

@@ -1,6 +1,6 @@
 """Online evaluation of a trained workdir, the way the robot would run it (paper Algorithm 1).
 
-python -m anofjax.online_eval --workdir runs/socket [--runs 3] [--rule max] [--false-alarm-rate 0.01] [--timesteps 1 10 20]
+python -m anofjax.online_eval --workdir runs/socket [--runs=3] [--rule=max] [--false_alarm_rate=0.01] [--timesteps=1,10,20]
 
 1. Calibrate: stream the first `--runs` normal episodes of the calibration split and set tau by each
    rule of `online.calibrate` (the paper's online rule is "max" over three normal runs).
@@ -19,7 +19,6 @@ Streaming one sample at a time and scoring every stride-1 window of the episode 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 
@@ -27,8 +26,9 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from absl import flags
 
-from anofjax import cli_args, inference, online
+from anofjax import cli, inference, online
 
 RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = inference.THRESHOLD_FILE
@@ -146,19 +146,19 @@ def load_threshold(workdir: str) -> dict:
   return calib
 
 
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_string("workdir", None, "trained workdir", required=True, flag_values=fv)
+  flags.DEFINE_integer("runs", 3, "normal calibration runs streamed to set tau", lower_bound=1, flag_values=fv)
+  flags.DEFINE_enum("rule", "max", RULES, "the rule whose threshold is saved", flag_values=fv)
+  flags.DEFINE_float("k_std", 0.5, "k of the mean_std rule (mean + k std)", flag_values=fv)
+  flags.DEFINE_float("false_alarm_rate", 0.01, "per window, for the quantile rule", flag_values=fv)
+  flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
+  cli.define_timesteps(fv)
+
+
 def main(argv=None) -> None:
-  ap = argparse.ArgumentParser(prog="python -m anofjax.online_eval", description=__doc__.split("\n\n")[0])
-  ap.add_argument("--workdir", required=True)
-  ap.add_argument("--runs", type=cli_args.at_least_one, default=3,
-                  help="normal calibration runs streamed to set tau")
-  ap.add_argument("--rule", default="max", choices=RULES, help="the rule whose threshold is saved")
-  ap.add_argument("--k-std", type=float, default=0.5)
-  ap.add_argument("--false-alarm-rate", type=float, default=0.01, help="per window, for the quantile rule")
-  ap.add_argument("--seed", type=int, default=0)
-  cli_args.add_timesteps(ap)
-  args = ap.parse_args(argv)
-  score = cli_args.score_settings(args)
-  r = run(args.workdir, args.runs, args.rule, args.k_std, args.false_alarm_rate, args.seed, **score)
+  fv = cli.parse(_define, argv, "python -m anofjax.online_eval", __doc__)
+  r = run(fv.workdir, fv.runs, fv.rule, fv.k_std, fv.false_alarm_rate, fv.seed, **cli.score_settings(fv))
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 
 

@@ -6,12 +6,11 @@ The episodes come from the workdir's own data config (simulated, CSV or a shippe
 
 Threshold: the one `python -m anofjax.online_eval` saved in the workdir (online.json) for this scorer, if any;
 otherwise, or with `--rule`, calibrated here: by default the paper's online rule, the maximum score
-over `--calibration-runs` normal calibration episodes streamed the same way.
+over `--calibration_runs` normal calibration episodes streamed the same way.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import matplotlib
@@ -19,10 +18,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from absl import flags  # noqa: E402
 
 import ml_collections  # noqa: E402
 
-from anofjax import inference, online, online_eval  # noqa: E402
+from anofjax import cli, inference, online, online_eval  # noqa: E402
 from anofjax import sources  # noqa: E402
 
 
@@ -37,16 +37,19 @@ def stream_episode(det: online.StreamingDetector, ep: dict) -> np.ndarray:
   return out
 
 
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_string("workdir", None, "trained workdir", required=True, flag_values=fv)
+  flags.DEFINE_integer("episode", None, "test episode index (default: first anomalous)", flag_values=fv)
+  flags.DEFINE_integer("calibration_runs", 3, "normal calibration episodes streamed when calibrating here",
+                       flag_values=fv)
+  flags.DEFINE_enum("rule", None, ["max", "mean_std", "quantile"],
+                    "calibrate here with this rule instead of using the workdir's online.json", flag_values=fv)
+  flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
+  flags.DEFINE_string("out", None, "the picture to write, e.g. replay.png", required=True, flag_values=fv)
+
+
 def main(argv=None) -> None:
-  ap = argparse.ArgumentParser()
-  ap.add_argument("--workdir", required=True)
-  ap.add_argument("--episode", type=int, default=None, help="test episode index (default: first anomalous)")
-  ap.add_argument("--calibration-runs", type=int, default=3)
-  ap.add_argument("--rule", default=None, choices=["max", "mean_std", "quantile"],
-                  help="calibrate here with this rule instead of using the workdir's online.json")
-  ap.add_argument("--seed", type=int, default=0, help="streaming noise key")
-  ap.add_argument("--out", required=True)
-  args = ap.parse_args(argv)
+  args = cli.parse(_define, argv, "python -m anofjax.replay", __doc__)
   restored = inference.load(args.workdir)  # one restore: scorer, params, sizes
   length, dims, fn, params = restored.length, restored.dims, restored.fn, restored.params
   eps = sources.load_episodes(ml_collections.ConfigDict(restored.meta["config"]["data"]), progress=False)

@@ -136,7 +136,7 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   mesh = sharding.make_mesh(config.parallel.devices)
   sharding.check_divisible(tc.batch_size, mesh, "train.batch_size")
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
-  meta = dict(spec=model.spec, config=defining_config(config), scaler=scaling.to_json(scaler))
+  meta = dict(recipe=model.recipe, config=defining_config(config), scaler=scaling.to_json(scaler))
   os.makedirs(workdir, exist_ok=True)
   mngr, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
   start = int(state.step)

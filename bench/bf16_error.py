@@ -29,8 +29,8 @@ def main() -> None:
   args = ap.parse_args()
   restored = {dtype: inference.load(args.workdir, score_dtype=dtype) for dtype in ("float32", "bfloat16")}
   meta = restored["float32"].meta
-  if meta["spec"]["method"] != "anofdiff":
-    raise SystemExit(f"{args.workdir} holds a {meta['spec']['method']} model; bfloat16 scoring is AnoF-Diff's")
+  if meta["recipe"]["method"] != "anofdiff":
+    raise SystemExit(f"{args.workdir} holds a {meta['recipe']['method']} model; bfloat16 scoring is AnoF-Diff's")
   splits = sources.load_splits(ml_collections.ConfigDict(meta["config"]["data"]), progress=False)
   key = jax.random.PRNGKey(0)
   out = dict(machine=_util.machine(), workdir=args.workdir, windows=args.windows, rows={})

@@ -31,7 +31,7 @@ def main() -> None:
   if args.workdir:
     restored = inference.load(args.workdir)
     fn, params, length, dims = restored.fn, restored.params, restored.length, restored.dims
-    down, k = ",".join(map(str, restored.meta["spec"]["hp"]["down_dims"])), len(restored.score["timesteps"])
+    down, k = ",".join(map(str, restored.meta["recipe"]["hp"]["down_dims"])), len(restored.score["timesteps"])
   else:
     length, dims, down, k = args.length, {"force": 6, "state": 9, "cond": 9}, args.down_dims, 10
     spec = diffusion.Spec(length=length, force_dim=6, state_dim=9, cond_dim=9,

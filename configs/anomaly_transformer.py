@@ -1,7 +1,7 @@
-"""Baseline anomaly_transformer on a simulated task: python train.py --config configs/anomaly_transformer.py:socket[,smoke]"""
+"""The anomaly_transformer baseline: python train.py --config configs/anomaly_transformer.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("anomaly_transformer", arg)
+  return base.get_config(arg, method="anomaly_transformer")

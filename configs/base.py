@@ -1,22 +1,32 @@
-"""Shared base config. Task files call `get_config(task, arg)`; arg picks variants, comma-separated:
+"""Every config, one grammar: `configs/<file>.py:ITEM,ITEM,...` with items
 
-  smoke     tiny data and network: train + evaluate in well under a minute on a CPU (tests)
-  ablation  the paper's diffusion ablation: diffuse every channel, no conditioning
-  paper     paper-scale data and network, for a GPU
-  online    the streaming detector's network: small enough for p99 <= 5 ms per sample on a 2-core CPU
-            (bench/latency.py), everything else as the default
+  task=NAME    placement, prying, socket, nut (simulated), uci_robot, ipa_unscrewing (real), csv (yours)
+  method=NAME  anofdiff (AnoF-Diff, the default) or a baseline: a key of anofjax.methods.MODULES
+  smoke        tiny data and network: train + evaluate in well under a minute on a CPU (tests)
+  ablation     AnoF-Diff only: the paper's diffusion ablation, diffuse every channel, no conditioning
+  paper        AnoF-Diff only: paper-scale data and network, for a GPU
+  online       AnoF-Diff only: the streaming detector's network, small enough for p99 <= 5 ms per sample
+               on a 2-core CPU (bench/latency.py), everything else as the default
+
+A task file (configs/socket.py) fixes the task, a method file (configs/conv_ae.py) the method:
+configs/socket.py:smoke is configs/anofdiff.py:task=socket,smoke, and configs/conv_ae.py:task=socket,smoke
+is configs/socket.py:method=conv_ae,smoke.
 """
 
 import ml_collections
 
+from anofjax import methods
 from anofjax.methods import anofdiff
 
-VARIANTS = ("smoke", "ablation", "paper", "online")
+# Each variant and the methods it applies to (None: every method).
+VARIANTS = {"smoke": None, "ablation": ("anofdiff",), "paper": ("anofdiff",), "online": ("anofdiff",)}
 
 
 # The real datasets shipped in anofjax/datasets (anofjax/data/real.py): window length and how many
 # windows of each split (0 = every window: these sets are small, sampling would repeat windows).
 REAL = {"uci_robot": dict(window=8), "ipa_unscrewing": dict(window=64)}
+SIMULATED = ("placement", "prying", "socket", "nut")
+TASKS = SIMULATED + tuple(REAL) + ("csv",)
 
 
 def get_base_config(task: str) -> ml_collections.ConfigDict:
@@ -37,11 +47,19 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   if task in REAL:
     d.window = REAL[task]["window"]
     d.n_train = d.n_calibration = d.n_test = 0
+  if task == "csv":  # your recordings: configs/csv.py says how
+    d.source = "csv"
+    d.root = ""
+    d.rate_hz = 100.0  # used when columns.time is empty; otherwise the rate is measured from the time column
+    d.rate_tolerance = 0.05  # files whose measured rates differ by more than this (relative) are refused
+    d.n_train = d.n_calibration = d.n_test = 0
+    d.columns = ml_collections.ConfigDict(dict(
+        force=("fx", "fy", "fz", "tx", "ty", "tz"), state=(), quaternions=(), cond=(), label="label", time="time"))
 
   c.model = m = ml_collections.ConfigDict()
   # AnoF-Diff's defaults live in anofjax/methods/anofdiff.py (DEFAULTS, SCORE_DEFAULTS): one source.
   hp, score = anofdiff.DEFAULTS, anofdiff.SCORE_DEFAULTS
-  m.method = "anofdiff"  # a key of anofjax.methods.MODULES, or "iforest"
+  m.method = "anofdiff"  # a key of anofjax.methods.MODULES
   m.diffuse = hp["diffuse"]  # "force": AnoF-Diff, p(f | x, c); "all": ablation
   m.down_dims = tuple(hp["down_dims"])
   m.kernel_size = hp["kernel_size"]
@@ -88,65 +106,61 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   return c
 
 
-IFOREST = {"n_estimators": 100, "max_samples": "auto"}
-TASKS = ("placement", "prying", "socket", "nut") + tuple(REAL)
-
-
-IFOREST_SMOKE = {"n_estimators": 20}
-
-
-def _smoke_model(c: ml_collections.ConfigDict) -> None:
-  if c.model.method == "iforest":
-    c.model.update(IFOREST_SMOKE)
-  else:
-    from anofjax import methods
-
-    c.model.update(methods.module(c.model.method).SMOKE)
-
-
-def get_method_config(method: str, arg: str) -> ml_collections.ConfigDict:
-  """A baseline on a task: arg = "TASK[,smoke]", e.g. configs/conv_ae.py:socket,smoke."""
-  parts = [a for a in (arg or "").split(",") if a]
-  if not parts or parts[0] not in TASKS:
-    raise ValueError(f"give the task first: --config configs/{method}.py:TASK[,smoke] with TASK in {TASKS}")
-  c = get_base_config(parts[0])
-  if method == "iforest":
-    hp = dict(IFOREST)
-  else:
-    from anofjax import methods
-
-    hp = dict(methods.module(method).DEFAULTS)
-  c.model = ml_collections.ConfigDict(dict(method=method, **{k: list(v) if isinstance(v, tuple) else v
-                                                              for k, v in hp.items()}))
-  bad = [v for v in parts[1:] if v != "smoke"]
-  if bad:
-    raise ValueError(f"baseline configs take only the variant 'smoke', got {bad}")
-  return apply_variants(c, ",".join(parts[1:]))
-
-
-def apply_variants(c: ml_collections.ConfigDict, arg: str) -> ml_collections.ConfigDict:
-  for v in [a for a in (arg or "").split(",") if a]:
-    if v not in VARIANTS:
-      raise ValueError(f"unknown config variant {v!r}; choose from {VARIANTS} (comma-separated)")
-    if v in ("ablation", "paper", "online") and c.model.method != "anofdiff":
-      raise ValueError(f"variant {v!r} applies to AnoF-Diff only")
-    if v == "smoke":
-      if c.data.source == "sim":
-        c.data.window = 32
-        c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "test": (3, 6)})
-        c.data.n_train, c.data.n_calibration, c.data.n_test = 2000, 400, 400
-      _smoke_model(c)
-      c.train.steps, c.train.warmup_steps, c.train.save_every, c.train.log_every = 300, 30, 100, 50
-      c.eval.iterative_windows = 100
-    elif v == "ablation":
-      c.model.diffuse = "all"
-    elif v == "paper":
-      c.model.down_dims = (256, 512, 1024)
-      c.model.time_embed_dim = 256
-      c.train.steps, c.train.batch_size, c.train.learning_rate = 30000, 256, 1e-4
-      c.train.warmup_steps = 500
-      c.eval.iterative_windows = 0  # all windows
-    elif v == "online":
-      c.model.down_dims = (16, 32)
+def get_config(arg: str = "", *, task: str | None = None, method: str | None = None) -> ml_collections.ConfigDict:
+  """The config `arg` names (module docstring); `task` / `method`: what the calling file fixes."""
+  fixed = {"task": task, "method": method}
+  given, variants = {}, []
+  for item in [a.strip() for a in (arg or "").split(",") if a.strip()]:
+    key, eq, value = item.partition("=")
+    if eq:
+      if key not in fixed:
+        raise ValueError(f"unknown config key {key!r} in {arg!r}; the keys are task= and method=")
+      given[key] = value
+    elif item in TASKS:
+      raise ValueError(f"write task={item}, not {item!r}: config items are task=NAME, method=NAME and "
+                       f"variants {tuple(VARIANTS)}")
+    else:
+      variants.append(item)
+  for key, value in given.items():
+    if fixed[key] is not None and value != fixed[key]:
+      raise ValueError(f"this config file fixes {key}={fixed[key]}, got {key}={value}; use "
+                       f"configs/{value}.py instead")
+  task, method = fixed["task"] or given.get("task"), fixed["method"] or given.get("method", "anofdiff")
+  if task is None:
+    raise ValueError(f"give the task: --config configs/{method}.py:task=TASK[,smoke] with TASK in {TASKS}")
+  if task not in TASKS:
+    raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
+  c = get_base_config(task)
+  if method != "anofdiff":
+    hp = methods.module(method).DEFAULTS
+    c.model = ml_collections.ConfigDict(dict(method=method, **{k: list(v) if isinstance(v, tuple) else v
+                                                                for k, v in hp.items()}))
+  for v in variants:
+    _apply_variant(c, v)
   c.lock()
   return c
+
+
+def _apply_variant(c: ml_collections.ConfigDict, v: str) -> None:
+  if v not in VARIANTS:
+    raise ValueError(f"unknown config variant {v!r}; choose from {tuple(VARIANTS)} (comma-separated)")
+  if VARIANTS[v] is not None and c.model.method not in VARIANTS[v]:
+    raise ValueError(f"variant {v!r} applies to {', '.join(VARIANTS[v])} only, not {c.model.method}")
+  if v == "smoke":
+    if c.data.source == "sim":
+      c.data.window = 32
+      c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "test": (3, 6)})
+      c.data.n_train, c.data.n_calibration, c.data.n_test = 2000, 400, 400
+    c.model.update(methods.module(c.model.method).SMOKE)
+    c.train.steps, c.train.warmup_steps, c.train.save_every, c.train.log_every = 300, 30, 100, 50
+    c.eval.iterative_windows = 100
+  elif v == "ablation":
+    c.model.diffuse = "all"
+  elif v == "paper":
+    c.model.down_dims = (256, 512, 1024)
+    c.model.time_embed_dim = 256
+    c.train.steps, c.train.batch_size, c.train.learning_rate = 30000, 256, 1e-4
+    c.train.warmup_steps = 500
+    c.eval.iterative_windows = 0  # all windows
+  elif v == "online":
+    c.model.down_dims = (16, 32)

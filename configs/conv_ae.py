@@ -1,7 +1,7 @@
-"""Baseline conv_ae on a simulated task: python train.py --config configs/conv_ae.py:socket[,smoke]"""
+"""The conv_ae baseline: python train.py --config configs/conv_ae.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("conv_ae", arg)
+  return base.get_config(arg, method="conv_ae")

@@ -1,7 +1,7 @@
-"""Baseline conv_vae on a simulated task: python train.py --config configs/conv_vae.py:socket[,smoke]"""
+"""The conv_vae baseline: python train.py --config configs/conv_vae.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("conv_vae", arg)
+  return base.get_config(arg, method="conv_vae")

@@ -1,7 +1,7 @@
-"""Baseline iforest on a simulated task: python train.py --config configs/iforest.py:socket[,smoke]"""
+"""The iforest baseline: python train.py --config configs/iforest.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("iforest", arg)
+  return base.get_config(arg, method="iforest")

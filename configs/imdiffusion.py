@@ -1,7 +1,7 @@
-"""Baseline imdiffusion on a simulated task: python train.py --config configs/imdiffusion.py:socket[,smoke]"""
+"""The imdiffusion baseline: python train.py --config configs/imdiffusion.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("imdiffusion", arg)
+  return base.get_config(arg, method="imdiffusion")

@@ -1,7 +1,10 @@
-"""The real ipa_unscrewing dataset (anofjax/data/real.py). Usage: python train.py --config configs/ipa_unscrewing.py[:smoke|ablation]"""
+"""AnoF-Diff on the real ipa_unscrewing recordings (anofjax/data/real.py): python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|method=NAME]
+
+Grammar in configs/base.py; configs/ipa_unscrewing.py:ITEMS is configs/anofdiff.py:task=ipa_unscrewing,ITEMS.
+"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.apply_variants(base.get_base_config("ipa_unscrewing"), arg)
+  return base.get_config(arg, task="ipa_unscrewing")

@@ -1,7 +1,7 @@
-"""Baseline lstm_ae on a simulated task: python train.py --config configs/lstm_ae.py:socket[,smoke]"""
+"""The lstm_ae baseline: python train.py --config configs/lstm_ae.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("lstm_ae", arg)
+  return base.get_config(arg, method="lstm_ae")

@@ -1,7 +1,7 @@
-"""Baseline lstm_vae on a simulated task: python train.py --config configs/lstm_vae.py:socket[,smoke]"""
+"""The lstm_vae baseline: python train.py --config configs/lstm_vae.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("lstm_vae", arg)
+  return base.get_config(arg, method="lstm_vae")

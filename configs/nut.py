@@ -1,7 +1,10 @@
-"""The simulated nut task. Usage: python train.py --config configs/nut.py[:smoke|ablation|paper|online]"""
+"""AnoF-Diff on the simulated nut task: python train.py --config configs/nut.py[:smoke|ablation|paper|online|method=NAME]
+
+Grammar in configs/base.py; configs/nut.py:ITEMS is configs/anofdiff.py:task=nut,ITEMS.
+"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.apply_variants(base.get_base_config("nut"), arg)
+  return base.get_config(arg, task="nut")

@@ -1,7 +1,10 @@
-"""The simulated placement task. Usage: python train.py --config configs/placement.py[:smoke|ablation|paper|online]"""
+"""AnoF-Diff on the simulated placement task: python train.py --config configs/placement.py[:smoke|ablation|paper|online|method=NAME]
+
+Grammar in configs/base.py; configs/placement.py:ITEMS is configs/anofdiff.py:task=placement,ITEMS.
+"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.apply_variants(base.get_base_config("placement"), arg)
+  return base.get_config(arg, task="placement")

@@ -1,7 +1,10 @@
-"""The simulated prying task. Usage: python train.py --config configs/prying.py[:smoke|ablation|paper|online]"""
+"""AnoF-Diff on the simulated prying task: python train.py --config configs/prying.py[:smoke|ablation|paper|online|method=NAME]
+
+Grammar in configs/base.py; configs/prying.py:ITEMS is configs/anofdiff.py:task=prying,ITEMS.
+"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.apply_variants(base.get_base_config("prying"), arg)
+  return base.get_config(arg, task="prying")

@@ -1,7 +1,10 @@
-"""The simulated socket task. Usage: python train.py --config configs/socket.py[:smoke|ablation|paper|online]"""
+"""AnoF-Diff on the simulated socket task: python train.py --config configs/socket.py[:smoke|ablation|paper|online|method=NAME]
+
+Grammar in configs/base.py; configs/socket.py:ITEMS is configs/anofdiff.py:task=socket,ITEMS.
+"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.apply_variants(base.get_base_config("socket"), arg)
+  return base.get_config(arg, task="socket")

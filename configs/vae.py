@@ -1,7 +1,7 @@
-"""Baseline vae on a simulated task: python train.py --config configs/vae.py:socket[,smoke]"""
+"""The vae baseline: python train.py --config configs/vae.py:task=TASK[,smoke] (grammar in configs/base.py)"""
 
 from configs import base
 
 
 def get_config(arg: str = ""):
-  return base.get_method_config("vae", arg)
+  return base.get_config(arg, method="vae")

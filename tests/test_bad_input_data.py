@@ -207,7 +207,7 @@ def test_sim_out_in_missing_directory_is_refused_before_simulating(tmp_path, mon
   _no_simulation(monkeypatch)
   out = tmp_path / "no" / "such" / "x.npz"
   with pytest.raises(SystemExit) as e:
-    sim_cli.main(["--task", "placement", "--normal", "1", "--no-progress", "--out", str(out)])
+    sim_cli.main(["--task", "placement", "--normal", "1", "--noprogress", "--out", str(out)])
   err = capsys.readouterr().err
   assert e.value.code == 2 and f"{out.parent} does not exist" in err and "mkdir -p" in err, err
 
@@ -219,7 +219,7 @@ def test_sim_out_in_unwritable_directory_is_refused_before_simulating(tmp_path, 
   monkeypatch.setattr(os, "access", lambda p, m, *a, **k: False if os.path.abspath(p) == str(tmp_path)
                       else real_access(p, m, *a, **k))
   with pytest.raises(SystemExit):
-    sim_cli.main(["--task", "placement", "--normal", "1", "--no-progress", "--out", str(tmp_path / "x.npz")])
+    sim_cli.main(["--task", "placement", "--normal", "1", "--noprogress", "--out", str(tmp_path / "x.npz")])
   err = capsys.readouterr().err
   assert f"{tmp_path} is not writable" in err, err
 
@@ -228,7 +228,7 @@ def test_sim_out_that_is_a_directory_is_refused_before_simulating(tmp_path, monk
   """--out naming an existing directory (no file name): a usage error asking for a .npz file name."""
   _no_simulation(monkeypatch)
   with pytest.raises(SystemExit):
-    sim_cli.main(["--task", "placement", "--normal", "1", "--no-progress", "--out", str(tmp_path)])
+    sim_cli.main(["--task", "placement", "--normal", "1", "--noprogress", "--out", str(tmp_path)])
   err = capsys.readouterr().err
   assert f"{tmp_path} is a directory" in err and ".npz" in err, err
 

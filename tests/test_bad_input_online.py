@@ -204,7 +204,7 @@ def test_export_for_zero_or_negative_streams_is_refused(tmp_path, capsys):
   assert not (tmp_path / "s.anofjax").exists()
   with pytest.raises(SystemExit) as e:
     export.main(["--workdir", str(tmp_path), "--out", str(tmp_path / "s.anofjax"), "--streams", "-3"])
-  assert e.value.code == 2 and "argument --streams: must be >= 1, got -3" in capsys.readouterr().err
+  assert e.value.code == 2 and "flag --streams=-3: -3 is not a positive integer" in capsys.readouterr().err
 
 
 def test_a_damaged_scorer_file_is_refused_naming_the_file(tmp_path):
@@ -262,7 +262,7 @@ def test_online_eval_with_zero_runs_is_refused_naming_the_flag(tmp_path, capsys)
     online_eval.run(str(tmp_path), batch=0, progress=False)
   with pytest.raises(SystemExit) as e:
     online_eval.main(["--workdir", str(tmp_path), "--runs", "0"])
-  assert e.value.code == 2 and "argument --runs: must be >= 1, got 0" in capsys.readouterr().err
+  assert e.value.code == 2 and "flag --runs=0: 0 is not a positive integer" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------------ the scorer

@@ -18,7 +18,7 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
   mk = lambda n: windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
                                  rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 0), np.float32),
                                  np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
-  cfg = iforest_config.get_config("socket,smoke")
+  cfg = iforest_config.get_config("task=socket,smoke")
   det = detectors.fit(cfg, str(tmp_path), {"train": mk(200)}, progress=False)
   test = mk(20)
   w = {"force": test.force.copy(), "state": test.state, "cond": test.cond}
@@ -27,7 +27,7 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
   again = detectors.restore(cfg, str(tmp_path)).score(w, "default", None)
   np.testing.assert_array_equal(s, again)
   assert s[10:].min() > s[:10].max()
-  other = iforest_config.get_config("socket,smoke")
+  other = iforest_config.get_config("task=socket,smoke")
   other.unlock()
   other.model.n_estimators = 7
   with pytest.raises(ValueError, match="another config"):
@@ -37,10 +37,10 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
 def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatch):
   monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   out, wd = str(tmp_path / "out"), str(tmp_path / "wd")
-  sets = ["--set", "train.steps=40", "--set", "eval.iterative_windows=16", "--set", "data.n_test=200", "--set",
-          "data.n_calibration=200"]
-  compare.main(["--out", out, "--workdir", wd, "--tasks", "placement", "--methods", "iforest", "anofdiff",
-                "--seeds", "0", "1", "--variant", "smoke", "--no-progress"] + sets)
+  sets = ["--config.train.steps=40", "--config.eval.iterative_windows=16", "--config.data.n_test=200",
+          "--config.data.n_calibration=200"]
+  compare.main(["--out", out, "--workdir", wd, "--tasks=placement", "--methods=iforest,anofdiff", "--seeds=0,1",
+                "--variant=smoke", "--noprogress"] + sets)
   md = open(f"{out}/comparison.md").read()
   assert "| iForest |" in md and "| AnoF-Diff (parallel) |" in md and "| AnoF-Diff (iterative) |" in md
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
@@ -56,10 +56,11 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   timed = {r["method"]: r["seconds_per_batch"] for r in speed["rows"]}
   assert set(timed) == {"AnoF-Diff (iterative)", "AnoF-Diff (parallel)"} and "cores" in speed["machine"]
   assert timed["AnoF-Diff (iterative)"] > timed["AnoF-Diff (parallel)"]
-  # --finished-only trains nothing: seed 2 is absent, the table says two seeds per task
+  assert json.load(open(f"{wd}/anofdiff/placement/seed0/config.json"))["train"]["steps"] == 40
+  # --finished_only trains nothing: seed 2 is absent, the table says two seeds per task
   again = str(tmp_path / "again")
-  compare.main(["--out", again, "--workdir", wd, "--tasks", "placement", "--methods", "anofdiff", "--seeds", "0",
-                "1", "2", "--variant", "smoke", "--finished-only", "--no-progress"] + sets)
+  compare.main(["--out", again, "--workdir", wd, "--tasks=placement", "--methods=anofdiff", "--seeds=0,1,2",
+                "--variant=smoke", "--finished_only", "--noprogress"] + sets)
   assert not os.path.exists(f"{wd}/anofdiff/placement/seed2")
   assert "| AnoF-Diff (parallel) |" in open(f"{again}/comparison.md").read()
   assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv"))} == {"2"}
@@ -68,7 +69,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",
                                     "imdiffusion"])
 def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
-  """configs/<method>.py:TASK,smoke -> the trainer's Model: a finite loss, then two resumable steps."""
+  """configs/<method>.py:task=TASK,smoke -> the trainer's Model: a finite loss, then two resumable steps."""
   from anofjax import train as train_lib
   from anofjax.data import windows
 
@@ -82,7 +83,7 @@ def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
                       rng.standard_normal((n, 9)).astype(np.float32), np.zeros(n, np.uint8), np.zeros(n, np.int64),
                       np.zeros(n, np.int64))
   model, state, scaler = train_lib.train(cfg, str(tmp_path), {"train": w}, progress=False)
-  assert int(state.step) == 2 and model.spec["method"] == method
+  assert int(state.step) == 2 and model.recipe["method"] == method
   det = detectors.restore(cfg, str(tmp_path))
   s = det.score({"force": w.force, "state": w.state, "cond": w.cond}, det.scorers[0], __import__("jax").random.PRNGKey(0), 8)
   assert s.shape == (n,) and np.isfinite(s).all()

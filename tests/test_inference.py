@@ -57,7 +57,7 @@ def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before
   s = anofjax.inference.load(workdir)
   assert (s.name, s.length, s.dims) == ("parallel", cfg.data.window, {"force": 6, "state": 9, "cond": 0})
   assert s.score["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.threshold is None and s.calibration is None
-  assert "timesteps" not in s.meta["spec"]["hp"]  # the checkpoint stores what defines the parameters only
+  assert "timesteps" not in s.meta["recipe"]["hp"]  # the checkpoint stores what defines the parameters only
   with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative'\\], not 'nope'"):
     anofjax.inference.load(workdir, scorer="nope")
   with pytest.raises(ValueError, match="unknown score setting\\(s\\) \\['k'\\]"):
@@ -65,15 +65,15 @@ def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before
 
 
 def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():
-  """Checkpoints written before score settings left the spec carry them in hp: they are dropped, so an
+  """Checkpoints written before score settings left the recipe carry them in hp: they are dropped, so an
   old workdir scores like a new one unless told otherwise."""
   hp = dict(anofdiff.DEFAULTS, down_dims=[8, 16], time_embed_dim=16)
   legacy = dict(method="anofdiff", hp=dict(hp, timesteps=[1, 2], score_chunk=0, score_dtype="bfloat16"),
                 dims={"force": 2, "state": 1, "cond": 0}, length=8)
-  model = methods.from_spec(legacy)
+  model = methods.from_recipe(legacy)
   assert model.score == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.PAPER_TIMESTEPS))
-  assert model.spec["hp"] == dict(hp, down_dims=[8, 16])
-  assert methods.from_spec(legacy, {"timesteps": (5,)}).score["timesteps"] == [5]
+  assert model.recipe["hp"] == dict(hp, down_dims=[8, 16])
+  assert methods.from_recipe(legacy, {"timesteps": (5,)}).score["timesteps"] == [5]
 
 
 def test_the_package_exposes_load_scorer_and_inference_at_the_top_level():
@@ -97,3 +97,18 @@ def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_
   (wd / "online.json").write_text(json.dumps(dict(threshold=0.5, rule="max", calibration_runs=3)))  # older file
   assert anofjax.inference.load(str(wd)).threshold == 0.5
   assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
+
+
+def test_a_checkpoint_that_stored_its_recipe_under_the_old_name_spec_loads_and_scores_alike(smoke_run, tmp_path):
+  """Workdirs written before the recipe had its name hold meta["spec"]: they restore to the same scorer."""
+  cfg, workdir, _ = smoke_run
+  wd = shutil.copytree(workdir, tmp_path / "wd")
+  for path in wd.glob("checkpoints/*/meta/metadata"):
+    meta = json.loads(path.read_text())
+    meta["spec"] = meta.pop("recipe")
+    path.write_text(json.dumps(meta))
+  w, key = _windows(cfg), jax.random.PRNGKey(1)
+  old = anofjax.inference.load(str(wd))
+  new = anofjax.inference.load(workdir)
+  assert old.meta["recipe"] == new.meta["recipe"] and "spec" not in old.meta
+  np.testing.assert_array_equal(np.asarray(old.fn(old.params, w, key)), np.asarray(new.fn(new.params, w, key)))

@@ -10,7 +10,7 @@ PKG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 
 
 # Bottom-up. A module may import from its own layer or a lower one.
 LAYERS = [
-    ("data", ("anofjax.data", "anofjax.cli_args")),
+    ("data", ("anofjax.data", "anofjax.cli")),
     ("simulator", ("anofjax.sim",)),
     ("sources", ("anofjax.sources",)),
     ("model core", ("anofjax.schedule", "anofjax.unet", "anofjax.diffusion")),

@@ -25,7 +25,7 @@ def _batch(b=4, seed=0):  # keep b = 4 where the compiled functions of _smoke ar
 
 def _forward(model, params, batch):
   """(x, recon, series, prior) of `model` on `batch`."""
-  net = at.network(model.spec["hp"], DIMS, L)
+  net = at.network(model.recipe["hp"], DIMS, L)
   x = methods.base.all_channels(batch)
   return (x, *net.apply({"params": params}, x))
 
@@ -49,7 +49,7 @@ def test_scores_have_one_finite_value_per_window_for_every_scorer():
 def test_series_and_prior_rows_are_distributions_and_the_prior_peaks_on_the_diagonal():
   model, params, forward, _ = _smoke()
   x, recon, series, prior = forward(params, _batch())
-  n, h = model.spec["hp"]["n_layers"], model.spec["hp"]["n_heads"]
+  n, h = model.recipe["hp"]["n_layers"], model.recipe["hp"]["n_heads"]
   assert recon.shape == x.shape == (4, L, 7)
   assert series.shape == prior.shape == (n, 4, h, L, L)
   np.testing.assert_allclose(series.sum(-1), 1.0, atol=1e-5)
@@ -98,7 +98,7 @@ def test_discrepancy_is_nonnegative_and_zero_for_identical_associations():
 def test_loss_is_the_sum_of_both_phases_with_the_right_stop_gradients():
   model, params, _, _ = _smoke()
   batch, key = _batch(), jax.random.PRNGKey(1)
-  k = model.spec["hp"]["k"]
+  k = model.recipe["hp"]["k"]
   names = ("total", "recon", "prior_term", "series_term")
 
   def values(p):
@@ -122,7 +122,7 @@ def test_loss_is_the_sum_of_both_phases_with_the_right_stop_gradients():
   assert t["prior_term"] > 0.0
   np.testing.assert_allclose(t["prior_term"], t["series_term"], rtol=1e-6)  # same value, other gradients
 
-  layers = [f"layer_{i}" for i in range(model.spec["hp"]["n_layers"])]
+  layers = [f"layer_{i}" for i in range(model.recipe["hp"]["n_layers"])]
   for name in layers:
     for leaf in ("kernel", "bias"):
       # sigma only feeds the prior, and the maximise phase sees the prior through stop_gradient ...
@@ -143,7 +143,7 @@ def test_criterion_weights_each_windows_points_by_a_softmax():
   model, params, forward, scores = _smoke()
   x, recon, series, prior = forward(params, _batch())
   criterion = jax.jit(at.criterion, static_argnums=4)
-  cri = np.asarray(criterion(x, recon, series, prior, model.spec["hp"]["temperature"]))
+  cri = np.asarray(criterion(x, recon, series, prior, model.recipe["hp"]["temperature"]))
   err = np.mean((np.asarray(x) - np.asarray(recon)) ** 2, -1)
   assert cri.shape == (4, L) and float(cri.min()) >= 0.0
   np.testing.assert_allclose(np.sum(cri / err, -1), 1.0, rtol=1e-5)
@@ -160,10 +160,10 @@ def test_fit_separates_the_toy_anomalies():
   assert testing.auroc(model, params, test, labels) > 0.8
 
 
-def test_from_spec_rebuilds_identical_params_and_scores_and_keys_fix_everything():
+def test_from_recipe_rebuilds_identical_params_and_scores_and_keys_fix_everything():
   model, _, _, scores = _smoke()
-  rebuilt = methods.from_spec(model.spec)
-  assert rebuilt.spec == model.spec
+  rebuilt = methods.from_recipe(model.recipe)
+  assert rebuilt.recipe == model.recipe
   p, p2 = model.init(jax.random.PRNGKey(7)), rebuilt.init(jax.random.PRNGKey(7))
   jax.tree.map(np.testing.assert_array_equal, p, p2)
   batch, key = _batch(), jax.random.PRNGKey(2)

@@ -1,4 +1,4 @@
-"""ImDiffusion: grating masks, the masked eps-loss, the reverse imputation chain, toy AUROC, from_spec."""
+"""ImDiffusion: grating masks, the masked eps-loss, the reverse imputation chain, toy AUROC, from_recipe."""
 
 import json
 
@@ -77,7 +77,7 @@ def test_loss_is_finite_and_only_masked_entries_contribute(toy, fitted):
   # reads it only there. (Unconditional models see every entry noised, as ImDiffusion's do.)
   model = methods.build("imdiffusion", dict(imd.SMOKE, conditioning="conditional"), dims, L)
   params = model.init(jax.random.PRNGKey(0))
-  parts = imd.Parts(model.spec["hp"], dims, L)
+  parts = imd.Parts(model.recipe["hp"], dims, L)
   policy, t = jnp.array([0, 1] * 4), jnp.arange(1, 9) * 6
   loss = jax.jit(lambda e: imd.denoising_loss(parts, params, x0, policy, t, e))
   base = float(loss(eps))
@@ -153,12 +153,12 @@ def test_fitted_model_separates_the_toy_anomalies(toy, fitted):
   assert testing.auroc(model, params, test, labels) > 0.8
 
 
-def test_from_spec_rebuilds_identical_params_and_scores(toy, fitted):
+def test_from_recipe_rebuilds_identical_params_and_scores(toy, fitted):
   train, test, _ = toy
   model, params = fitted
-  spec = json.loads(json.dumps(model.spec))
-  assert spec == model.spec and spec["method"] == "imdiffusion"
-  again = methods.from_spec(spec)
+  recipe = json.loads(json.dumps(model.recipe))
+  assert recipe == model.recipe and recipe["method"] == "imdiffusion"
+  again = methods.from_recipe(recipe)
   assert again.name == "ImDiffusion" and list(again.scorers) == list(model.scorers)
   k = jax.random.PRNGKey(7)
   jax.tree.map(np.testing.assert_array_equal, again.init(k), model.init(k))

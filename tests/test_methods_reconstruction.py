@@ -38,7 +38,7 @@ def fitted(request, toy):
 def test_name_and_spec(fitted, toy):
   key, model, _ = fitted
   assert model.name == NAMES[key] == methods.module(key).NAME
-  assert model.spec == dict(method=key, hp=dict(methods.module(key).DEFAULTS, **methods.module(key).SMOKE),
+  assert model.recipe == dict(method=key, hp=dict(methods.module(key).DEFAULTS, **methods.module(key).SMOKE),
                             dims=methods.base.dims_of(toy[0]), length=LENGTH)
 
 
@@ -71,9 +71,9 @@ def test_separates_obvious_anomalies(fitted, toy):
     assert testing.auroc(model, params, test, labels, name) > 0.8, (key, name)
 
 
-def test_from_spec_rebuilds_same_model(fitted, toy):
+def test_from_recipe_rebuilds_same_model(fitted, toy):
   _, model, params = fitted
-  again = methods.from_spec(json.loads(json.dumps(model.spec)))  # as a checkpoint stores it
+  again = methods.from_recipe(json.loads(json.dumps(model.recipe)))  # as a checkpoint stores it
   k = jax.random.PRNGKey(7)
   p1, p2 = model.init(k), again.init(k)
   assert jax.tree.structure(p1) == jax.tree.structure(p2)

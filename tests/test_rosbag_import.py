@@ -45,7 +45,7 @@ def test_bag_to_csv_episode_round_trip(tmp_path):
   bag = str(tmp_path / "run")
   _write_bag(bag)
   out = str(tmp_path / "rec" / "test" / "run.csv")
-  rosbag_import.main(["--bag", bag, "--wrench-topic", "/ft", "--pose-topic", "/pose", "--label-spans", "0.1:0.2",
+  rosbag_import.main(["--bag", bag, "--wrench_topic", "/ft", "--pose_topic", "/pose", "--label_spans", "0.1:0.2",
                       "--out", out])
   data = np.loadtxt(out, delimiter=",", skiprows=1)
   assert data.shape == (59, 15)  # the wrench sample before the first pose is dropped

@@ -14,7 +14,7 @@ from anofjax.sim import generate, runner, tasks
 
 def test_same_arguments_give_identical_bytes_with_1_or_2_workers(tmp_path, capsys):
   a, b = str(tmp_path / "a.npz"), str(tmp_path / "b.npz")
-  args = ["--task", "placement", "--normal", "2", "--anomalous", "2", "--seed", "3", "--no-progress"]
+  args = ["--task", "placement", "--normal", "2", "--anomalous", "2", "--seed", "3", "--noprogress"]
   cli.main(args + ["--out", a, "--workers", "1"])
   cli.main(args + ["--out", b, "--workers", "2"])
   assert open(a, "rb").read() == open(b, "rb").read()

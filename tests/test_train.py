@@ -112,13 +112,13 @@ def test_load_scorer_round_trip_reproduces_the_evaluation_scores(smoke_run):
 
   fn, params = anofjax.load_scorer(workdir)
   restored = checkpoint.restore(workdir)
-  assert restored["meta"]["spec"]["length"] == cfg.data.window
+  assert restored["meta"]["recipe"]["length"] == cfg.data.window
   rng = np.random.default_rng(0)
   w = {"force": rng.standard_normal((3, cfg.data.window, 6)).astype(np.float32),
        "state": rng.standard_normal((3, cfg.data.window, 9)).astype(np.float32),
        "cond": np.zeros((3, 0), np.float32)}
   a = jax.jit(fn)(params, w, jax.random.PRNGKey(0))
-  spec = anofdiff.make_spec(restored["meta"]["spec"]["hp"], restored["meta"]["spec"]["dims"], cfg.data.window)
+  spec = anofdiff.make_spec(restored["meta"]["recipe"]["hp"], restored["meta"]["recipe"]["dims"], cfg.data.window)
   b = scoring.make_parallel_score_fn(spec)(restored["params"], w, jax.random.PRNGKey(0))
   np.testing.assert_allclose(a, b, rtol=1e-5)
   assert a.shape == (3,) and np.isfinite(np.asarray(a)).all()

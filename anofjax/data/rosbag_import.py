@@ -1,23 +1,25 @@
-"""ROS 2 bags -> one CSV episode of the project's layout (anofjax/data/csv_source.py). Optional extra:
+r"""ROS 2 bags -> one CSV episode of the project's layout (anofjax/data/csv_source.py). Optional extra:
 pip install -e ".[ros]" (the `rosbags` package; no ROS installation needed).
 
-python -m anofjax.data.rosbag_import --bag BAG_DIR --wrench-topic /ft_sensor/wrench \
-    --pose-topic /tool_pose [--label-spans 3.2:4.0,7.5:8.1] --out ROOT/test/run07.csv
+python -m anofjax.data.rosbag_import --bag BAG_DIR --wrench_topic /ft_sensor/wrench \
+    --pose_topic /tool_pose [--label_spans=3.2:4.0,7.5:8.1] --out ROOT/test/run07.csv
 
 The wrench topic (geometry_msgs/msg/WrenchStamped) sets the time base: one row per wrench message, at
 its header stamp. The pose topic (geometry_msgs/msg/PoseStamped, e.g. the gripper relative to the
 object) is held from its latest message at or before each wrench stamp; wrench samples before the
 first pose are dropped. Columns: time (s from the first row), fx fy fz tx ty tz, px py pz, qx qy qz qw,
-label (1 inside any --label-spans interval, seconds from the first row). Use them with configs/csv.py:
+label (1 inside any --label_spans interval, seconds from the first row). Use them with configs/csv.py:
 --config.data.columns.state="('px','py','pz')" --config.data.columns.quaternions="(('qx','qy','qz','qw'),)".
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
+from absl import flags
+
+from anofjax import cli
 
 COLUMNS = ("time", "fx", "fy", "fz", "tx", "ty", "tz", "px", "py", "pz", "qx", "qy", "qz", "qw", "label")
 
@@ -65,9 +67,9 @@ def parse_spans(text: str) -> list[tuple[float, float]]:
     try:
       lo, hi = float(a), float(b)
     except ValueError:
-      raise ValueError(f"--label-spans: {part!r} is not START:END in seconds") from None
+      raise ValueError(f"--label_spans: {part!r} is not START:END in seconds") from None
     if hi <= lo:
-      raise ValueError(f"--label-spans: {part!r} ends before it starts")
+      raise ValueError(f"--label_spans: {part!r} ends before it starts")
     spans.append((lo, hi))
   return spans
 
@@ -82,14 +84,19 @@ def to_csv(rows: np.ndarray, spans, path: str) -> None:
   np.savetxt(path, out, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
 
 
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_string("bag", None, "ROS 2 bag directory", required=True, flag_values=fv)
+  flags.DEFINE_string("wrench_topic", None, "geometry_msgs/msg/WrenchStamped topic, e.g. /ft_sensor/wrench",
+                      required=True, flag_values=fv)
+  flags.DEFINE_string("pose_topic", None, "geometry_msgs/msg/PoseStamped topic, e.g. /tool_pose", required=True,
+                      flag_values=fv)
+  flags.DEFINE_string("label_spans", "", "anomalous intervals, s from the first row: 3.2:4.0,7.5:8.1",
+                      flag_values=fv)
+  flags.DEFINE_string("out", None, "CSV file, e.g. ROOT/test/run07.csv", required=True, flag_values=fv)
+
+
 def main(argv=None) -> None:
-  ap = argparse.ArgumentParser(prog="python -m anofjax.data.rosbag_import", description=__doc__.split("\n\n")[0])
-  ap.add_argument("--bag", required=True, help="ROS 2 bag directory")
-  ap.add_argument("--wrench-topic", required=True)
-  ap.add_argument("--pose-topic", required=True)
-  ap.add_argument("--label-spans", default="", help="anomalous intervals, s from the first row: 3.2:4.0,7.5:8.1")
-  ap.add_argument("--out", required=True, help="CSV file, e.g. ROOT/test/run07.csv")
-  args = ap.parse_args(argv)
+  args = cli.parse(_define, argv, "python -m anofjax.data.rosbag_import", __doc__)
   rows = read_bag(args.bag, args.wrench_topic, args.pose_topic)
   to_csv(rows, parse_spans(args.label_spans), args.out)
   print(f"{args.out}: {len(rows)} rows, {rows[-1, 0] - rows[0, 0]:.2f} s")

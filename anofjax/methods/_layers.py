@@ -149,7 +149,7 @@ class ReverseLSTMDecoder(nn.Module):
 # ---------------------------------------------------------------------------------------------- Models
 
 
-def reconstruction_model(name: str, spec: dict, net: nn.Module, length: int, channels: int,
+def reconstruction_model(name: str, recipe: dict, net: nn.Module, length: int, channels: int,
                          train_kwargs: dict | None = None, score_kwargs: dict | None = None) -> Model:
   """An autoencoder Model: loss = MSE, score = per-window mean squared reconstruction error.
 
@@ -171,10 +171,10 @@ def reconstruction_model(name: str, spec: dict, net: nn.Module, length: int, cha
     x = all_channels(batch)
     return jnp.mean(jnp.square(net.apply({"params": params}, x, **score_kwargs) - x), axis=(1, 2))
 
-  return Model(name=name, spec=spec, init=init, loss=loss, scorers={"mse": mse})
+  return Model(name=name, recipe=recipe, init=init, loss=loss, scorers={"mse": mse})
 
 
-def gaussian_vae_model(name: str, spec: dict, net: nn.Module, length: int, channels: int,
+def gaussian_vae_model(name: str, recipe: dict, net: nn.Module, length: int, channels: int,
                        kl_weight: float, n_samples: int) -> Model:
   """A VAE Model with q(z|x) = N(mu_z, diag exp(log_var_z)) (log_var_z softly bounded above, see
   MAX_POSTERIOR_LOG_VAR), p(z) = N(0, I), p(x|z) diagonal Gaussian.
@@ -225,7 +225,7 @@ def gaussian_vae_model(name: str, spec: dict, net: nn.Module, length: int, chann
     mean, _ = decode(params, encode(params, x)[0])
     return jnp.mean(jnp.square(mean - x), axis=(1, 2))
 
-  return Model(name=name, spec=spec, init=init, loss=loss, scorers={"nll": nll_score, "mse": mse_score})
+  return Model(name=name, recipe=recipe, init=init, loss=loss, scorers={"nll": nll_score, "mse": mse_score})
 
 
 def vae_init_call(module: nn.Module, x: jnp.ndarray):

@@ -59,7 +59,7 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
                                      clip=score["iterative_clip"]),
   }
   return Model(name=NAME if spec.diffuse == "force" else "Diffusion ablation",
-               spec=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
+               recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
                          length=length),
                init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,
                score=dict(score, timesteps=list(score["timesteps"])))

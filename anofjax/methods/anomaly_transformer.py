@@ -225,7 +225,7 @@ def build(hp: dict, dims: dict, length: int) -> Model:
     x, recon, _, _ = forward(params, batch)
     return jnp.mean((x - recon) ** 2, axis=(1, 2))
 
-  spec = dict(method="anomaly_transformer", hp=dict(hp), dims=dict(dims), length=int(length))
-  return Model(name=NAME, spec=spec, init=init, loss=loss,
+  recipe = dict(method="anomaly_transformer", hp=dict(hp), dims=dict(dims), length=int(length))
+  return Model(name=NAME, recipe=recipe, init=init, loss=loss,
                scorers={"association": score_mean, "association_last": score_last,
                         "reconstruction": score_recon})

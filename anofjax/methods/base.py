@@ -1,9 +1,9 @@
-"""The interface every learned detector implements: a `Model` of pure functions over scaled windows.
+"""The interface every learned method implements: a `Model` of pure functions over scaled windows.
 
 The project's trainer (anofjax/train.py) fits any Model the same way (optax AdamW, EMA, orbax
 checkpoints, resume), and evaluation scores every Model the same way, so a new method is one module
-with a `build(model_config, dims) -> Model` function plus one config. Non-gradient methods (iForest)
-implement the `Detector` protocol of anofjax/detectors.py directly.
+with a `build(hp, dims, length) -> Model` function (anofjax/methods/__init__.py). A method fitted by
+its own library (iForest) defines fit / score over the same batches instead.
 
 Batches are dicts of *min-max scaled* arrays (scaling is fitted on training windows by the trainer and
 travels inside the scorer's params, see anofjax/scoring.py):
@@ -32,21 +32,21 @@ ScoreFn = Callable[[Params, Batch, jax.Array], jax.Array]  # (params, batch, key
 
 @dataclasses.dataclass(frozen=True)
 class Model:
-  """A detector as pure functions.
+  """A learned method as pure functions (what its module's `build` returns).
 
   name: the method's row label in tables (e.g. "Conv AE").
-  spec: JSON-serialisable description that, with `build`, recreates the Model (sizes, dims); a checkpoint
-    stores it, so a workdir can be scored without its config.
+  recipe: JSON-serialisable {method, hp, dims, length} that, with `build`, recreates the Model; a
+    checkpoint stores it, so a workdir can be scored without its config.
   init: key -> params (a plain pytree).
   loss: (params, batch, key) -> scalar training loss. A method with several phases/objectives (e.g. the
     Anomaly Transformer's minimax) expresses them in one loss with jax.lax.stop_gradient.
   scorers: {scorer name: (params, batch, key) -> [B] anomaly scores}; the first is the method's default.
   score: the score settings the scorers were built with (e.g. AnoF-Diff's K timesteps); not part of
-    `spec`, since they do not define the parameters. Empty for methods without any.
+    `recipe`, since they do not define the parameters. Empty for methods without any.
   """
 
   name: str
-  spec: dict
+  recipe: dict
   init: Callable[[jax.Array], Params]
   loss: LossFn
   scorers: dict[str, ScoreFn]

@@ -48,5 +48,5 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   _layers.check_length(length, len(features), NAME)
   channels = _layers.channels_of(dims)
   net = ConvAE(features, int(hp["code_channels"]), int(hp["kernel_size"]), channels)
-  spec = dict(method="conv_ae", hp=dict(hp), dims=dict(dims), length=int(length))
-  return _layers.reconstruction_model(NAME, spec, net, length, channels)
+  recipe = dict(method="conv_ae", hp=dict(hp), dims=dict(dims), length=int(length))
+  return _layers.reconstruction_model(NAME, recipe, net, length, channels)

@@ -63,6 +63,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   _layers.check_length(length, len(features), NAME)
   channels = _layers.channels_of(dims)
   net = ConvVAE(features, int(hp["kernel_size"]), int(hp["latent"]), int(length), channels)
-  spec = dict(method="conv_vae", hp=dict(hp), dims=dict(dims), length=int(length))
-  return _layers.gaussian_vae_model(NAME, spec, net, length, channels, float(hp["kl_weight"]),
+  recipe = dict(method="conv_vae", hp=dict(hp), dims=dict(dims), length=int(length))
+  return _layers.gaussian_vae_model(NAME, recipe, net, length, channels, float(hp["kl_weight"]),
                                     int(hp["n_samples"]))

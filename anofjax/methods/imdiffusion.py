@@ -229,6 +229,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
     e_hat, _ = imputation_errors(parts, params, all_channels(batch), key)
     return e_hat[0]
 
-  spec = dict(method="imdiffusion", hp=hp, dims=dict(dims), length=length)
-  return Model(name=NAME, spec=spec, init=init, loss=loss,
+  recipe = dict(method="imdiffusion", hp=hp, dims=dict(dims), length=length)
+  return Model(name=NAME, recipe=recipe, init=init, loss=loss,
                scorers={"ensemble": ensemble, "ensemble_xt": ensemble_xt, "last_step": last_step})

@@ -39,6 +39,6 @@ class LSTMAE(nn.Module):
 def build(hp: dict, dims: dict, length: int) -> Model:
   channels = _layers.channels_of(dims)
   net = LSTMAE(int(hp["hidden"]), channels)
-  spec = dict(method="lstm_ae", hp=dict(hp), dims=dict(dims), length=int(length))
-  return _layers.reconstruction_model(NAME, spec, net, length, channels,
+  recipe = dict(method="lstm_ae", hp=dict(hp), dims=dict(dims), length=int(length))
+  return _layers.reconstruction_model(NAME, recipe, net, length, channels,
                                       train_kwargs={"teacher": True}, score_kwargs={"teacher": False})

@@ -62,6 +62,6 @@ class MLPVAE(nn.Module):
 def build(hp: dict, dims: dict, length: int) -> Model:
   channels = _layers.channels_of(dims)
   net = MLPVAE(tuple(int(h) for h in hp["hidden"]), int(hp["latent"]), int(length), channels)
-  spec = dict(method="vae", hp=dict(hp), dims=dict(dims), length=int(length))
-  return _layers.gaussian_vae_model(NAME, spec, net, length, channels, float(hp["kl_weight"]),
+  recipe = dict(method="vae", hp=dict(hp), dims=dict(dims), length=int(length))
+  return _layers.gaussian_vae_model(NAME, recipe, net, length, channels, float(hp["kl_weight"]),
                                     int(hp["n_samples"]))
