@@ -33,29 +33,37 @@ from anofjax.data import real
 
 @dataclasses.dataclass(frozen=True)
 class Entry:
-  """One method of the table: its config items, whether every scorer is tabulated (AnoF-Diff's parallel
-  and iterative) or the default only, and at most how many seeds it runs (None: all)."""
+  """One method of the table: its config items, model settings over them, whether every scorer is
+  tabulated (AnoF-Diff's parallel and iterative) or the default only, and at most how many seeds it
+  runs (None: all)."""
 
   items: str
+  model: dict = dataclasses.field(default_factory=dict)
   all_scorers: bool = False
   max_seeds: int | None = None
 
 
-# The rows of Table I in the paper's order, each run in WORKDIR/<name>/<task>/seed<s>. The paper reports
-# iForest, deterministic given its seed, once.
+# The rows of Table I in the paper's order with the peers before AnoF-Diff, each run in
+# WORKDIR/<name>/<task>/seed<s>. The paper reports iForest, deterministic given its seed, once.
+PAPER_BASELINES = ("conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer", "imdiffusion")
 ENTRIES = {
     "iforest": Entry("method=iforest", max_seeds=1),
-    **{m: Entry(f"method={m}") for m in ("conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",
-                                          "imdiffusion")},
+    **{m: Entry(f"method={m}") for m in PAPER_BASELINES},
+    "iforest_stats": Entry("method=peer", {"detector": "IForest", "features": "stats"}),
+    **{f"{d.lower()}_{f}": Entry("method=peer", {"detector": d, "features": f})
+       for d in ("ECOD", "COPOD", "HBOS", "KNN", "PCA") for f in ("stats", "flat")},
     "ablation": Entry("method=anofdiff,ablation", all_scorers=True),
     "anofdiff": Entry("method=anofdiff", all_scorers=True),
 }
 METHODS = tuple(ENTRIES)
 TASKS = ("placement", "prying", "socket", "nut")  # the default: the simulated tasks, in the paper's order
 REAL_TASKS = real.DATASETS
-METRICS = ("F1_c", "F1_best", "AUROC")
+METRICS = ("F1_c", "F1_best", "AUROC")  # comparison.md's columns, as the paper's Table I
+# comparison.csv's metrics (those a run's eval.json holds; older runs lack the newer ones).
+ALL_METRICS = ("F1_c", "F1_best", "AUROC", "AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall", "event_delay")
 # The sections --config.* may override: those every method shares.
 SHARED = ("data", "train", "eval", "parallel")
+DEFAULT_CONFIG = "configs/anofdiff.py:task=placement"  # read for --config.* overrides when no --config
 
 
 def _base():
@@ -67,46 +75,54 @@ def _base():
   return base
 
 
-def get_config(method: str, task: str, variant: str = "", overrides: dict | None = None):
-  """The config of one table entry on one task (configs/base.py's grammar), with flat overrides such
-  as {"train.steps": 400} applied."""
-  items = ",".join(a for a in (ENTRIES[method].items, f"task={task}", variant) if a)
-  config = _base().get_config(items)
-  if overrides:
-    config.unlock()
-    for key, value in overrides.items():
-      *path, leaf = key.split(".")
-      node = config
-      for p in path:
-        node = getattr(node, p)
-      setattr(node, leaf, value)
-    config.lock()
+def get_config(method: str, task: str, variant: str = "", overrides: dict | None = None,
+               shared: ml_collections.ConfigDict | None = None):
+  """The config of one table entry on one task (configs/base.py's grammar): its model, with the
+  `shared` sections (data, train, eval, parallel) of a given config when there is one, and flat
+  overrides such as {"train.steps": 400} on top."""
+  entry = ENTRIES[method]
+  config = _base().get_config(",".join(a for a in (entry.items, f"task={task}", variant) if a))
+  config.unlock()
+  config.model.update(entry.model)
+  if shared is not None:
+    for k in SHARED:
+      config[k] = ml_collections.ConfigDict(shared[k].to_dict())
+  for key, value in (overrides or {}).items():
+    *path, leaf = key.split(".")
+    if path[0] not in SHARED:
+      raise ValueError(f"--config.{key}: the comparison overrides only the {SHARED} sections; each method "
+                       "brings its own model settings")
+    node = config
+    for p in path:
+      node = getattr(node, p)
+    setattr(node, leaf, value)
+  config.lock()
   return config
 
 
-def shared_config() -> ml_collections.ConfigDict:
-  """The settings --config.* may override: the shared sections of the default config."""
-  c = _base().get_config("task=placement")
-  return ml_collections.ConfigDict({k: c[k].to_dict() for k in SHARED})
-
-
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
-            overrides: dict | None = None, finished_only: bool = False) -> list[dict]:
-  from anofjax import experiment
+            overrides: dict | None = None, finished_only: bool = False,
+            shared: ml_collections.ConfigDict | None = None) -> list[dict]:
+  from anofjax import checkpoint, experiment
+  from anofjax import train as train_lib
 
   wd = os.path.join(root, method, task, f"seed{seed}")
-  path = os.path.join(wd, "eval.json")
-  if os.path.exists(path):
-    return json.load(open(path))["rows"]
-  if finished_only:
-    return []
-  config = get_config(method, task, variant, overrides)
+  config = get_config(method, task, variant, overrides, shared)
   config.unlock()
   config.train.seed = seed
   config.eval.seed = seed
   # Alternatives of a baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
   config.eval.default_only = not ENTRIES[method].all_scorers
   config.lock()
+  path = os.path.join(wd, "eval.json")
+  if os.path.exists(path):
+    saved = os.path.join(wd, "config.json")
+    if os.path.exists(saved):  # a finished run of other data or settings is not this cell's result
+      checkpoint.check_same_config(train_lib.defining_config(ml_collections.ConfigDict(json.load(open(saved)))),
+                                   train_lib.defining_config(config), wd)
+    return json.load(open(path))["rows"]
+  if finished_only:
+    return []
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
 
 
@@ -125,29 +141,34 @@ def aggregate(results: list[dict]) -> dict:
     label = row_label(r)
     if label is None:
       continue
-    for m in METRICS:
-      acc.setdefault(label, {}).setdefault(r["task"], {}).setdefault(m, []).append(r[m])
+    for m in ALL_METRICS:
+      if r.get(m) is not None:
+        acc.setdefault(label, {}).setdefault(r["task"], {}).setdefault(m, []).append(r[m])
   return {lab: {t: {m: (float(np.mean(v)), float(np.std(v)), len(v)) for m, v in ms.items()}
                 for t, ms in ts.items()} for lab, ts in acc.items()}
 
 
-def write_tables(agg: dict, tasks, out: str) -> str:
+def write_tables(agg: dict, tasks, out: str, columns=METRICS) -> str:
+  """comparison.md (the `columns` metrics of each task, the best mean of each in bold; event_delay,
+  lower is better, is never bold) and comparison.csv (every metric, long format)."""
   labels = list(agg)
-  best = {(t, m): max((agg[l][t][m][0] for l in labels if t in agg[l]), default=None) for t in tasks for m in METRICS}
-  head = "| method | " + " | ".join(f"{t} {m}" for t in tasks for m in METRICS) + " | seeds |"
-  lines = [head, "|" + "---|" * (2 + len(tasks) * len(METRICS))]
-  rows_csv = []
+  cell = lambda l, t, m: agg[l].get(t, {}).get(m)
+  best = {(t, m): max((cell(l, t, m)[0] for l in labels if cell(l, t, m)), default=None)
+          for t in tasks for m in columns if m != "event_delay"}
+  head = "| method | " + " | ".join(f"{t} {m}" for t in tasks for m in columns) + " | seeds |"
+  lines = [head, "|" + "---|" * (2 + len(tasks) * len(columns))]
+  rows_csv = [dict(method=l, task=t, metric=m, mean=v[0], std=v[1], seeds=v[2])
+              for l in labels for t in tasks for m in ALL_METRICS if (v := cell(l, t, m))]
   for lab in labels:
     cells = []
     for t in tasks:
-      for m in METRICS:
-        if t not in agg[lab]:
+      for m in columns:
+        if cell(lab, t, m) is None:
           cells.append("–")
           continue
-        mean, std, n = agg[lab][t][m]
+        mean, std, n = cell(lab, t, m)
         txt = f"{mean:.3f} ± {std:.3f}" if n > 1 else f"{mean:.3f}"
-        cells.append(f"**{txt}**" if best[(t, m)] is not None and mean == best[(t, m)] else txt)
-        rows_csv.append(dict(method=lab, task=t, metric=m, mean=mean, std=std, seeds=n))
+        cells.append(f"**{txt}**" if best.get((t, m)) is not None and mean == best[(t, m)] else txt)
     seeds = "/".join(str(agg[lab][t]["AUROC"][2]) if t in agg[lab] else "0" for t in tasks)
     lines.append(f"| {lab} | " + " | ".join(cells) + f" | {seeds} |")
   md = "\n".join(lines) + ("\n\nF1_best is an oracle (best threshold on the test labels), as in the paper. "
@@ -162,7 +183,7 @@ def write_tables(agg: dict, tasks, out: str) -> str:
 
 
 def speed_table(task: str, root: str, variant: str, overrides: dict | None = None, batch: int = 32,
-                repeats: int = 5) -> dict:
+                repeats: int = 5, shared: ml_collections.ConfigDict | None = None) -> dict:
   """Median seconds per batch of `batch` windows for each timed scorer, restored from the seed-0 runs."""
   from anofjax import detectors
   from anofjax import sources
@@ -176,7 +197,7 @@ def speed_table(task: str, root: str, variant: str, overrides: dict | None = Non
     wd = os.path.join(root, method, task, "seed0")
     if not os.path.exists(wd):
       continue
-    config = get_config(method, task, variant, overrides)
+    config = get_config(method, task, variant, overrides, shared)
     splits = splits or sources.load_splits(config.data, progress=False)
     det = detectors.restore(config, wd)
     name = scorer or det.scorers[0]
@@ -193,11 +214,14 @@ def speed_table(task: str, root: str, variant: str, overrides: dict | None = Non
 
 
 def _define(fv: flags.FlagValues, argv: list[str]) -> None:
+  _base()  # the default --config is a file of configs/: say where to run from before reading it
   flags.DEFINE_string("out", None, "where the tables go", required=True, flag_values=fv)
   flags.DEFINE_list("tasks", list(TASKS), f"comma-separated, of {TASKS + REAL_TASKS}", flag_values=fv)
   flags.DEFINE_list("methods", list(METHODS), f"comma-separated, of {METHODS}", flag_values=fv)
   cli.define_int_list("seeds", [0, 1, 2], "comma-separated seeds", fv, lower_bound=0)
   flags.DEFINE_string("variant", "", "config variant of every run, e.g. smoke", flag_values=fv)
+  flags.DEFINE_list("columns", list(METRICS), f"comparison.md's metrics, of {ALL_METRICS} (comparison.csv "
+                    "holds them all)", flag_values=fv)
   flags.DEFINE_string("workdir", "runs/compare", "root of the runs' workdirs", flag_values=fv)
   flags.DEFINE_bool("progress", True, "progress bars", flag_values=fv)
   flags.DEFINE_bool("finished_only", False, "train nothing: tabulate the runs that have finished (each cell "
@@ -205,31 +229,44 @@ def _define(fv: flags.FlagValues, argv: list[str]) -> None:
   flags.DEFINE_bool("speed", True, "the speed table (it restores the first task's runs with the --config "
                     "overrides, which must then be the ones they were trained with)", flag_values=fv)
   # config_flags reads the --config.* overrides from the full argv it is given here.
-  config_flags.DEFINE_config_dict("config", shared_config(), "overrides of every run, e.g. "
-                                  "--config.train.steps=400", flag_values=fv, sys_argv=argv)
+  config_flags.DEFINE_config_file("config", DEFAULT_CONFIG, "a data config whose data, train, eval and "
+                                  "parallel sections every run takes, e.g. configs/csv.py (its task is the "
+                                  "one task; not with --tasks); --config.* overrides those sections of every "
+                                  "run, e.g. --config.train.steps=400", flag_values=fv, sys_argv=argv)
 
 
 def main(argv=None) -> int:
   prog, argv = "python -m anofjax.compare", cli.args(argv)
   fv = cli.parse(lambda fv: _define(fv, [prog] + argv), argv, prog, __doc__)
-  for name, values, allowed in (("tasks", fv.tasks, TASKS + REAL_TASKS), ("methods", fv.methods, METHODS)):
+  for name, values, allowed in (("tasks", fv.tasks, TASKS + REAL_TASKS), ("methods", fv.methods, METHODS),
+                                ("columns", fv.columns, ALL_METRICS)):
     unknown = [v for v in values if v not in allowed]
     if unknown or not values:
       cli.usage_error(prog, f"--{name}: unknown {unknown or 'empty list'}; choose from {allowed}")
   overrides = config_flags.get_override_values(fv["config"])
+  outside = sorted(k for k in overrides if k.split(".")[0] not in SHARED)
+  if outside:
+    cli.usage_error(prog, f"--config.{outside[0]}: the comparison overrides only the {SHARED} sections; each "
+                    "method brings its own model settings")
+  shared, tasks = None, fv.tasks
+  if fv["config"].present:  # one data config, e.g. the user's CSV recordings
+    if fv["tasks"].present:
+      cli.usage_error(prog, "give --config (its task is the one task) or --tasks, not both")
+    shared, tasks = fv.config, [fv.config.data.task]
   os.makedirs(fv.out, exist_ok=True)
   results = []
-  for task in fv.tasks:
+  for task in tasks:
     for method in fv.methods:
       for seed in fv.seeds[:ENTRIES[method].max_seeds]:
-        rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only)
+        rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only,
+                       shared)
         results += [dict(r, seed=seed, entry=method, default=(i == 0)) for i, r in enumerate(rows)]
   with open(os.path.join(fv.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)
-  print(write_tables(aggregate(results), fv.tasks, fv.out))
+  print(write_tables(aggregate(results), tasks, fv.out, fv.columns))
   if not fv.speed:
     return 0
-  speed = speed_table(fv.tasks[0], fv.workdir, fv.variant, overrides)
+  speed = speed_table(tasks[0], fv.workdir, fv.variant, overrides, shared=shared)
   with open(os.path.join(fv.out, "speed.json"), "w") as f:
     json.dump(speed, f, indent=1)
   md = "| one batch of %d windows on %s | seconds |\n|---|---|\n" % (speed["batch"], speed["machine"])

@@ -64,6 +64,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
       "train.grad_clip": dict(lo=0.0, lo_open=True),
       "train.ema_decay": dict(lo=0.0, hi=1.0, hi_open=True),
       "eval.k_std": dict(lo=0.0),
+      "eval.f1_quantile": dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True),
       "eval.iterative_clip": dict(lo=0.0),
   }
   for key, rng in checks.items():

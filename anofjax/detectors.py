@@ -74,10 +74,12 @@ class FittedDetector:
   """A method fitted by its own library (`methods.is_fitted`, e.g. iForest), pickled with its scaling
   constants in WORKDIR/<method>.pkl."""
 
-  def __init__(self, key: str, fitted, scaler: dict):
+  def __init__(self, key: str, hp: dict, fitted, scaler: dict):
     self.key, self.fitted, self.scaler = key, fitted, scaler
     m = methods.module(key)
     self.name, self.scorers, self._score = m.NAME, tuple(m.SCORERS), m.score
+    if hasattr(m, "label"):  # a module that serves several detectors names each by its hp
+      self.name = m.label(hp)
 
   def score(self, windows, scorer, key, batch_size=256):
     del scorer, key, batch_size  # deterministic once fitted
@@ -101,12 +103,13 @@ class FittedDetector:
     w = splits["train"]
     scaler = scaling.fit_windows(w.force, w.state, w.cond)
     scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, w.roles()).items()}
-    fitted = methods.module(key).fit(methods.hp_from_config(config), scaled, config.train.seed)
+    hp = methods.hp_from_config(config)
+    fitted = methods.module(key).fit(hp, scaled, config.train.seed)
     os.makedirs(workdir, exist_ok=True)
     with open(path + ".tmp", "wb") as f:
       pickle.dump({"method": key, "fitted": fitted, "scaler": scaler, "config": train_lib.defining_config(config)}, f)
     os.replace(path + ".tmp", path)
-    return cls(key, fitted, scaler)
+    return cls(key, hp, fitted, scaler)
 
   @classmethod
   def restore(cls, config, workdir) -> "FittedDetector":
@@ -114,7 +117,8 @@ class FittedDetector:
       d = pickle.load(f)
     checkpoint.check_same_config(d["config"], train_lib.defining_config(config), workdir)
     # Files written before the method contract held iForest's forest under "forest".
-    return cls(config.model.method, d["fitted"] if "fitted" in d else d["forest"], d["scaler"])
+    return cls(config.model.method, methods.hp_from_config(config), d["fitted"] if "fitted" in d else d["forest"],
+               d["scaler"])
 
 
 def _kind(config: ml_collections.ConfigDict):

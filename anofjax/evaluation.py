@@ -9,7 +9,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import metrics
+from anofjax import metrics, range_metrics
 
 
 def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
@@ -36,9 +36,12 @@ def by_kind(scores: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
   return out
 
 
-def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress: bool = True) -> list[dict]:
+def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress: bool = True,
+             scores: dict | None = None) -> list[dict]:
   """Rows of eval.json: one per scorer of the detector. The iterative scorer costs T / K times the
-  parallel one, so it sees a fixed subset of config.eval.iterative_windows windows per split."""
+  parallel one, so it sees a fixed subset of config.eval.iterative_windows windows per split.
+  scores: filled with each scorer's per-window scores, labels and window origins (scores.npz)."""
+  scores = {} if scores is None else scores
   ec = config.eval
   key = jax.random.PRNGKey(ec.seed)
   rows = []
@@ -58,8 +61,24 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
     s_test = detector.score(test.roles(), name, jax.random.fold_in(k, 1), ec.batch_size)
     m = metrics.detection_metrics(s_test, test.label, s_cal, ec.k_std)
     rows.append(dict(task=config.data.task, method=detector.name, scorer=name, **m,
+                     **more_metrics(s_test, test, s_cal, m["threshold"], config),
                      n_calibration=len(cal), n_test=len(test), by_kind=by_kind(s_test, test.label, kinds)))
+    scores[name] = dict(calibration=s_cal, test=s_test, label=test.label, episode=test.episode, start=test.start)
   return rows
+
+
+def more_metrics(s_test: np.ndarray, test, s_cal: np.ndarray, tau: float, config) -> dict:
+  """The field's measures beside the paper's: F1 at a calibration quantile, VUS-ROC / VUS-PR over the
+  test windows in time order (sliding window = the window length L), and event-level recall and delay
+  at the calibrated tau."""
+  q = config.eval.f1_quantile
+  tau_q = metrics.quantile_threshold(s_cal, q)
+  order = np.lexsort((test.start, test.episode))
+  name = f"F1_q{100 * q:g}".replace(".", "_")  # F1_q99 at the default quantile 0.99
+  out = {name: metrics.f1_at(s_test, test.label, tau_q), "threshold_q": tau_q, "f1_quantile": q}
+  out.update(range_metrics.vus(s_test[order], test.label[order], window=config.data.window))
+  out.update(metrics.event_metrics(s_test, test.label, test.episode, test.start, tau))
+  return out
 
 
 def format_table(rows: list[dict]) -> str:
@@ -73,8 +92,13 @@ def format_table(rows: list[dict]) -> str:
 
 
 def evaluate_and_write(config, workdir: str, detector, splits, progress: bool = True) -> dict:
-  rows = evaluate(config, detector, splits, progress)
+  """eval.json (the rows) and scores.npz (`<scorer>/<calibration|test|label|episode|start>` arrays, so
+  that a metric can be recomputed without scoring again)."""
+  scores = {}
+  rows = evaluate(config, detector, splits, progress, scores)
   result = {"rows": rows}
+  np.savez_compressed(os.path.join(workdir, "scores.npz"),
+                      **{f"{name}/{k}": v for name, d in scores.items() for k, v in d.items()})
   with open(os.path.join(workdir, "eval.json"), "w") as f:
     json.dump(result, f, indent=2)
   print(format_table(rows), flush=True)

@@ -1,4 +1,5 @@
-"""Detection metrics on host numpy scores: F1 at the calibrated threshold, oracle F1, AUROC, AUPRC."""
+"""Detection metrics on host numpy scores: F1 at the calibrated threshold (mean + k std, or a quantile),
+oracle F1, AUROC, AUPRC, and event-level recall and delay. Range-based ones: anofjax/range_metrics.py."""
 
 from __future__ import annotations
 
@@ -35,3 +36,35 @@ def detection_metrics(test_scores: np.ndarray, test_labels: np.ndarray, calibrat
               AUROC=float(skm.roc_auc_score(y, test_scores)),
               AUPRC=float(skm.average_precision_score(y, test_scores)),
               threshold=tau, threshold_best=tau_b)
+
+
+def quantile_threshold(calibration_scores: np.ndarray, q: float = 0.99) -> float:
+  """tau at the q-quantile of the normal calibration scores: a false-alarm rate of about 1 - q per window."""
+  return float(np.quantile(np.asarray(calibration_scores, np.float64), q))
+
+
+def event_metrics(scores: np.ndarray, labels: np.ndarray, episode: np.ndarray, start: np.ndarray,
+                  threshold: float) -> dict:
+  """Per anomalous episode of the test windows (scores, labels, episode, start: [N]).
+
+  An event is an episode with a labelled window; it is detected when one of its labelled windows
+  scores above `threshold`. Its delay is the first such window's start minus its first labelled
+  window's start, in steps: with every window (stride 1) that first labelled window ends on the onset,
+  so the delay counts the steps after the onset before the alarm. event_delay is the mean over detected
+  events (None when none is).
+  """
+  pos = np.flatnonzero(labels == 1)
+  events = np.unique(episode[pos])
+  if len(events) == 0:
+    raise ValueError("event metrics need at least one labelled test window")
+  # First labelled window and first alarmed labelled window of each event, vectorised over windows.
+  first = np.full(len(events), np.iinfo(np.int64).max)
+  alarm = first.copy()
+  slot = np.searchsorted(events, episode[pos])
+  np.minimum.at(first, slot, start[pos])
+  hit = scores[pos] > threshold
+  np.minimum.at(alarm, slot[hit], start[pos][hit])
+  detected = alarm < np.iinfo(np.int64).max
+  delays = (alarm - first)[detected]
+  return dict(event_recall=float(detected.mean()), events=int(len(events)),
+              event_delay=float(delays.mean()) if detected.any() else None)

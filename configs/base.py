@@ -86,6 +86,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.timesteps = tuple(score["timesteps"])  # K = 10, as in the paper: 1, 10, 20, ..., 90
   e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
+  e.f1_quantile = 0.99  # F1_q threshold: this quantile of the calibration scores
   e.batch_size = 256
   e.score_chunk = score["score_chunk"]  # windows per network call inside the parallel scorer (0: all)
   e.score_dtype = score["score_dtype"]  # or "bfloat16": the network in bfloat16 (GPUs; a CPU computes f32)

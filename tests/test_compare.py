@@ -45,7 +45,8 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   assert "| iForest |" in md and "| AnoF-Diff (parallel) |" in md and "| AnoF-Diff (iterative) |" in md
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
-  assert len(rows) == 3 * 3  # 3 table rows x 3 metrics on one task
+  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 3 * 3  # 3 table rows x 3 metrics, one task
+  assert {r["metric"] for r in rows} >= {"AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"}
   seeds = {r["method"]: int(r["seeds"]) for r in rows}
   assert seeds["iForest"] == 1 and seeds["AnoF-Diff (parallel)"] == 2
   results = json.load(open(f"{out}/results.json"))
@@ -87,3 +88,38 @@ def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
   det = detectors.restore(cfg, str(tmp_path))
   s = det.score({"force": w.force, "state": w.state, "cond": w.cond}, det.scorers[0], __import__("jax").random.PRNGKey(0), 8)
   assert s.shape == (n,) and np.isfinite(s).all()
+
+
+def test_comparison_runs_on_a_csv_layout_with_peers_and_every_metric(tmp_path, monkeypatch):
+  """compare --config configs/csv.py:smoke --config.data.root=ROOT: every method on the user's recordings;
+  comparison.csv in long format with the newer metrics; a finished cell of other data is refused."""
+  from anofjax import checkpoint
+  from test_csv_source import _layout
+
+  monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  root, out, wd = _layout(str(tmp_path / "rec"), n_train=8), str(tmp_path / "out"), str(tmp_path / "wd")
+  args = ["--config=configs/csv.py:smoke", "--config.data.window=16", "--config.data.columns.state=('px',)",
+          "--config.data.columns.quaternions=(('qx','qy','qz','qw'),)", "--config.train.steps=40",
+          "--config.eval.iterative=False", "--methods=iforest,knn_stats,ecod_flat,anofdiff", "--seeds=0",
+          "--variant=smoke", "--noprogress", "--nospeed", f"--workdir={wd}"]
+  compare.main(args + [f"--out={out}", f"--config.data.root={root}"])
+  rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
+  assert {r["task"] for r in rows} == {"csv"}
+  methods = {r["method"] for r in rows}
+  assert {"iForest", "KNN (window statistics)", "ECOD (flattened)", "AnoF-Diff (parallel)"} <= methods
+  metrics = {r["metric"] for r in rows if r["method"] == "KNN (window statistics)"}
+  assert {"F1_c", "F1_best", "AUROC", "AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"} <= metrics
+  auroc = {r["method"]: float(r["mean"]) for r in rows if r["metric"] == "AUROC"}
+  assert auroc["KNN (window statistics)"] > 0.9  # a +3 bump on three force channels
+  other = _layout(str(tmp_path / "rec2"), n_train=8, seed=1)
+  with pytest.raises(checkpoint.ConfigMismatchError, match="data.root"):
+    compare.main(args + [f"--out={tmp_path / 'out2'}", f"--config.data.root={other}"])
+
+
+def test_comparison_refuses_model_overrides_and_a_config_with_tasks(capsys, tmp_path, monkeypatch):
+  monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  for extra, message in ((["--config.model.down_dims=(8,)"], "overrides only the"),
+                         (["--config=configs/uci_robot.py", "--tasks=nut"], "not both")):
+    with pytest.raises(SystemExit) as e:
+      compare.main([f"--out={tmp_path}"] + extra)
+    assert e.value.code == 2 and message in capsys.readouterr().err

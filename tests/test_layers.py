@@ -18,8 +18,8 @@ LAYERS = [
     ("methods", ("anofjax.methods",)),
     ("inference", ("anofjax.checkpoint", "anofjax.inference")),
     ("experiment", ("anofjax.train", "anofjax.sharding", "anofjax.detectors", "anofjax.evaluation",
-                    "anofjax.metrics", "anofjax.config_validation", "anofjax.experiment", "anofjax.online",
-                    "anofjax.online_eval", "anofjax.export", "anofjax.replay", "anofjax.compare")),
+                    "anofjax.metrics", "anofjax.range_metrics", "anofjax.config_validation", "anofjax.experiment",
+                    "anofjax.online", "anofjax.online_eval", "anofjax.export", "anofjax.replay", "anofjax.compare")),
 ]
 
 

@@ -72,3 +72,21 @@ def test_training_needs_a_normal_episode():
   bad = _eps([100], ["push"], labelled=[(10, 20)])
   with pytest.raises(episodes.EpisodeFormatError, match="no normal episode to take train windows"):
     windows.sample_normal(bad, 10, 8, 1, np.random.default_rng(0), "train")
+
+
+def test_every_window_test_split_keeps_pre_onset_windows_as_normal_and_drops_the_aftermath():
+  """An anomalous file of 100 steps labelled at 40..59 and a normal file of 30, L = 8, every window:
+  starts 0..32 end before the onset (normal), 33..59 hold a labelled step (anomalous), 60..92 follow
+  the span (aftermath, dropped)."""
+  ep = _eps([100, 30], ["anomalous", "normal"], labelled=[(40, 60)])
+  w = windows.sample_test(ep, n=0, anomalous_fraction=0.6, length=8, stride=1, rng=np.random.default_rng(0))
+  first = w.episode == 0
+  assert w.start[first & (w.label == 0)].tolist() == list(range(0, 33))
+  assert w.start[first & (w.label == 1)].tolist() == list(range(33, 60))
+  assert w.start[~first].tolist() == list(range(100, 123)) and (w.label[~first] == 0).all()
+
+
+def test_a_sampled_test_split_takes_normal_windows_from_normal_episodes_only():
+  ep = _eps([100, 30], ["anomalous", "normal"], labelled=[(40, 60)])
+  w = windows.sample_test(ep, n=20, anomalous_fraction=0.5, length=8, stride=1, rng=np.random.default_rng(0))
+  assert (w.episode[w.label == 0] == 1).all() and (w.label == 1).sum() == 10

@@ -111,17 +111,25 @@ def sample_normal(ep: Episodes, n: int, length: int, stride: int, rng: np.random
 
 def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, stride: int,
                 rng: np.random.Generator) -> Windows:
-  """n test windows: normal ones from normal episodes, anomalous ones (any step labelled) from
-  anomalous episodes, in the ratio (1 - f) : f. Windows of an anomalous episode that hold no
-  labelled step are not used: their label would say normal while the episode's aftermath (a robot
-  recovering from a push) is not, which would blur what the test measures."""
+  """n test windows: normal ones and anomalous ones (any step labelled) in the ratio (1 - f) : f;
+  n <= 0: every window (the CSV and real-data protocol).
+
+  Windows of an anomalous episode that hold no labelled step but follow a labelled span (the
+  aftermath: a robot recovering from a push) are never used: their label says normal while the robot
+  is not. Its windows that end before the episode's first labelled step (pre-onset) are normal
+  operation; with every window they are normal test windows, since that is where a streaming detector
+  raises false alarms. A sampled split takes its normal windows from normal episodes only, as the
+  paper's does."""
   _check_length(ep, length, "test")
   e, s = window_index(ep, length, stride)
   lab = window_labels(ep, s, length)
   is_normal_ep = ep.episode_kind[e] == "normal"
-  normal_pool = np.flatnonzero(is_normal_ep & (lab == 0))
-  anom_pool = np.flatnonzero(lab == 1)
   n_anom = int(round(n * anomalous_fraction)) if n > 0 else -1  # n <= 0: every window, no sampling
+  normal = is_normal_ep & (lab == 0)
+  if n <= 0:
+    normal |= (lab == 0) & (s + length <= first_labelled(ep)[e])
+  normal_pool = np.flatnonzero(normal)
+  anom_pool = np.flatnonzero(lab == 1)
   if len(anom_pool) == 0 and n_anom != 0:
     raise EpisodeFormatError("test: no labelled anomaly in the test episodes")
   if len(normal_pool) == 0 and (n <= 0 or n - n_anom > 0):
@@ -131,6 +139,16 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
   pick = np.sort(pick)
   w = gather(ep, e[pick], s[pick], length)
   return w
+
+
+def first_labelled(ep: Episodes) -> np.ndarray:
+  """[E] global index of each episode's first labelled step (its end when none is labelled)."""
+  out = np.asarray(ep.episode_ends, np.int64).copy()
+  for i, (a, b) in enumerate(zip(ep.episode_starts, ep.episode_ends)):
+    hit = np.flatnonzero(ep.label[a:b])
+    if len(hit):
+      out[i] = a + hit[0]
+  return out
 
 
 def paper_splits(train: Episodes, calibration: Episodes, test: Episodes, length: int, stride: int = 1,

@@ -23,6 +23,7 @@ MODULES = {
     "anomaly_transformer": "anofjax.methods.anomaly_transformer",
     "imdiffusion": "anofjax.methods.imdiffusion",
     "iforest": "anofjax.methods.iforest",
+    "peer": "anofjax.methods.peers",
 }
 
 

@@ -1,0 +1,59 @@
+"""The peers (anofjax/methods/peers.py): window statistics in closed form, each detector on each feature
+kind separating obvious anomalies, and the fitted-method round trip through detectors.fit / restore."""
+
+import numpy as np
+import pytest
+
+from anofjax import detectors
+from anofjax.data import windows
+from anofjax.methods import peers
+from configs import peer as peer_config
+
+pytest.importorskip("pyod")
+
+
+def _windows(rng, n, shift=0.0):
+  w = windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
+                      rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 1), np.float32),
+                      np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
+  w.force[n // 2:] += shift
+  return w
+
+
+def test_window_statistics_are_mean_std_min_max_and_the_first_differences_std():
+  x = np.array([[[0.0], [2.0], [1.0], [5.0]]], np.float32)  # one window, one channel
+  got = peers.window_statistics(x)[0]
+  d = np.array([2.0, -1.0, 4.0])
+  np.testing.assert_allclose(got, [2.0, np.std([0, 2, 1, 5]), 0.0, 5.0, d.std()], rtol=1e-6)
+  batch = {"force": x, "state": np.zeros((1, 4, 0), np.float32), "cond": np.array([[7.0]], np.float32)}
+  np.testing.assert_allclose(peers.features(batch, "stats")[0], list(got) + [7.0], rtol=1e-6)
+  assert peers.features(batch, "flat").shape == (1, 4 * 2)  # force and the condition tiled over time
+
+
+@pytest.mark.parametrize("features", ["stats", "flat"])
+@pytest.mark.parametrize("detector", peers.DETECTORS)
+def test_each_peer_separates_an_obvious_shift(detector, features):
+  rng = np.random.default_rng(0)
+  hp = dict(peers.DEFAULTS, detector=detector, features=features)
+  fitted = peers.fit(hp, _windows(rng, 300).roles(), seed=0)
+  test = _windows(rng, 20, shift=6.0)
+  s = peers.score(fitted, test.roles())
+  assert s.shape == (20,) and s.dtype == np.float32 and s[10:].min() > s[:10].max()
+
+
+def test_a_peer_fits_saves_restores_scores_the_same_and_is_named_by_its_detector(tmp_path):
+  rng = np.random.default_rng(1)
+  cfg = peer_config.get_config("task=socket,smoke")
+  cfg.unlock()
+  cfg.model.detector, cfg.model.features = "ECOD", "flat"
+  det = detectors.fit(cfg, str(tmp_path), {"train": _windows(rng, 200)}, progress=False)
+  w = _windows(rng, 20, shift=6.0).roles()
+  again = detectors.restore(cfg, str(tmp_path))
+  np.testing.assert_array_equal(det.score(w, "default", None), again.score(w, "default", None))
+  assert det.name == again.name == "ECOD (flattened)"
+  assert (tmp_path / "peer.pkl").exists()
+
+
+def test_an_unknown_peer_is_refused_naming_the_choices():
+  with pytest.raises(ValueError, match="config.model.detector = 'LOF': choose one of"):
+    peers.fit(dict(peers.DEFAULTS, detector="LOF"), _windows(np.random.default_rng(0), 10).roles(), 0)
