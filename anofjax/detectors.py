@@ -25,6 +25,7 @@ from anofjax.methods.base import Model
 class Detector(Protocol):
   name: str  # row label, e.g. "AnoF-Diff"
   scorers: tuple[str, ...]  # e.g. ("parallel", "iterative"); the first is the default
+  chains: dict[str, str]  # multi-step chain scorers -> the config.eval key of their window subset size
 
   def score(self, windows: dict, scorer: str, key: jax.Array, batch_size: int) -> np.ndarray:
     """Scores [N] of raw windows {force [N, L, Df], state [N, L, Ds], cond [N, Dc]}."""
@@ -39,6 +40,7 @@ class NeuralDetector:
   def __init__(self, model: Model, params: dict, mesh=None):
     self.model, self.mesh = model, mesh
     self.name, self.scorers = model.name, tuple(model.scorers)
+    self.chains = dict(getattr(methods.module(model.recipe["method"]), "CHAINS", {}))
     recipe = model.recipe
     raw = {k: scoring.raw_score_fn(fn, recipe["length"], recipe["dims"]) for k, fn in model.scorers.items()}
     if mesh is None:
@@ -75,7 +77,7 @@ class FittedDetector:
   constants in WORKDIR/<method>.pkl."""
 
   def __init__(self, key: str, hp: dict, fitted, scaler: dict):
-    self.key, self.fitted, self.scaler = key, fitted, scaler
+    self.key, self.fitted, self.scaler, self.chains = key, fitted, scaler, {}
     m = methods.module(key)
     self.name, self.scorers, self._score = m.NAME, tuple(m.SCORERS), m.score
     if hasattr(m, "label"):  # a module that serves several detectors names each by its hp

@@ -105,7 +105,7 @@ def eps_loss(spec: Spec, net_params, sched: schedule_lib.Schedule, x0, context, 
 
 
 def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, *, target: str,
-                   compute_dtype=jnp.float32):
+                   compute_dtype=jnp.float32, per_step: bool = False):
   """||f_{t-1} - D1(f_t)||_2 for ONE window at ONE timestep.
 
   x0 [L, Dx], context [L, Dctx], cond [Dg], t scalar int, eps and z [L, Dx] standard normal.
@@ -115,6 +115,8 @@ def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, 
   exactly (schedule.eps_weight; tested). The difference is formed in that form because subtracting
   the two means in float32 cancels most digits at small t, where both are ~f_0.
   compute_dtype: the network's input dtype (net_params cast by the caller); the error is float32.
+  per_step: return the squared error of each step summed over channels, [L], whose sum is the square
+    of the window's error (for studies of how to pool it).
   """
   tb = t[None]
   x_t = schedule_lib.q_sample(sched, x0[None], tb, eps[None])
@@ -126,6 +128,8 @@ def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, 
     diff = diff + jnp.sqrt(sched.post_var[t]) * z
   elif target != "posterior_mean":
     raise ValueError(f"eval.target must be 'posterior_mean' or 'sample', got {target!r}")
+  if per_step:
+    return jnp.sum(diff ** 2, axis=-1)
   return jnp.sqrt(jnp.sum(diff ** 2))
 
 

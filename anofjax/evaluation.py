@@ -38,8 +38,9 @@ def by_kind(scores: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
 
 def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress: bool = True,
              scores: dict | None = None) -> list[dict]:
-  """Rows of eval.json: one per scorer of the detector. The iterative scorer costs T / K times the
-  parallel one, so it sees a fixed subset of config.eval.iterative_windows windows per split.
+  """Rows of eval.json: one per scorer of the detector. A multi-step chain (AnoF-Diff's iterative
+  scorer costs T / K times the parallel one; ImDiffusion's) sees a fixed random subset of each split,
+  of the size its method's CHAINS names (config.eval.iterative_windows, config.eval.chain_windows).
   scores: filled with each scorer's per-window scores, labels and window origins (scores.npz)."""
   scores = {} if scores is None else scores
   ec = config.eval
@@ -48,11 +49,12 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
   names = detector.scorers[:1] if ec.default_only else detector.scorers
   for i, name in enumerate(names):
     cal, test, kinds = splits["calibration"], splits["test"], splits["test_kind"]
-    if name == "iterative":
-      if not ec.iterative:
-        continue
-      cal = _subset(cal, ec.iterative_windows, ec.seed)
-      keep = _subset_index(len(test), ec.iterative_windows, ec.seed + 1)
+    if name == "iterative" and not ec.iterative:
+      continue
+    if name in detector.chains:  # a multi-step chain: a fixed random subset of each split
+      n = ec[detector.chains[name]]
+      cal = _subset(cal, n, ec.seed)
+      keep = _subset_index(len(test), n, ec.seed + 1)
       test, kinds = test.take(keep), kinds[keep]
     if progress:
       print(f"scoring {len(cal)} calibration + {len(test)} test windows ({detector.name}, {name})", flush=True)

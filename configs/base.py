@@ -95,6 +95,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.iterative_start = score["iterative_start"]  # the full reverse chain, as in the paper
   e.iterative_clip = score["iterative_clip"]  # clip each step's x0 prediction to the scaled range (0 = off)
   e.iterative_windows = 1000  # per split; the chain costs T / K = 10x the parallel score
+  e.chain_windows = 0  # per split, for other methods' multi-step chains (ImDiffusion); 0: all
   e.default_only = False  # score with the method's default (first) scorer only, not its alternatives
 
   # Where it runs; not part of what is trained, so a run may resume on another device count.

@@ -160,3 +160,16 @@ def test_iterative_chain_with_true_noise_prediction_recovers_the_window():
   finally:
     D.predict_eps = real
   np.testing.assert_allclose(x_hat, x0, atol=1e-4)
+
+
+def test_per_step_errors_sum_to_the_square_of_the_windows_error():
+  """diffusion.one_step_error(per_step=True) [L]: the error of each step, summed over channels; its sum is
+  the window's error squared (scripts/score_study.py pools it other ways)."""
+  spec, params, w = _setup()
+  x0, ctx, c = diffusion.roles(spec, scaling.apply_windows(params["scaler"], w))
+  eps = jax.random.normal(jax.random.PRNGKey(3), x0.shape[1:])
+  args = (spec, params["net"], spec.schedule(), x0[0], ctx[0], c[0], jnp.int32(10), eps, eps)
+  steps = np.asarray(diffusion.one_step_error(*args, target="posterior_mean", per_step=True))
+  window = float(diffusion.one_step_error(*args, target="posterior_mean"))
+  assert steps.shape == (spec.length,) and (steps >= 0).all()
+  np.testing.assert_allclose(steps.sum(), window ** 2, rtol=1e-5)

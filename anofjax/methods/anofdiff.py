@@ -19,6 +19,8 @@ DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=
 SCORE_DEFAULTS = dict(timesteps=scoring.PAPER_TIMESTEPS, target="posterior_mean", iterative_start=100,
                       iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK, score_dtype="float32")
 SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
+# Scorers that run a multi-step chain -> the config.eval key of their window subset (evaluation).
+CHAINS = {"iterative": "iterative_windows"}
 # Score settings that change how the work is split, not the scores (tested: chunked == one call).
 SCORE_INVARIANT = ("score_chunk",)
 

@@ -57,6 +57,8 @@ from anofjax import unet as unet_lib
 from anofjax.methods.base import Model, all_channels
 
 NAME = "ImDiffusion"
+# Every scorer runs the reverse imputation chain -> the config.eval key of its window subset (evaluation).
+CHAINS = {"ensemble": "chain_windows", "ensemble_xt": "chain_windows", "last_step": "chain_windows"}
 # Every reverse step clips its x̂0 to the scaled data range and steps to the posterior mean given it,
 # as common DDPM samplers do (and AnoF-Diff's iterative chain, eval.iterative_clip): at T = 50 the
 # linear schedule ends at alpha_bar_T ~ 8e-6, so an unclipped first step multiplies the eps error by

@@ -1,0 +1,109 @@
+"""How to pool AnoF-Diff's one-step errors: candidates scored on trained workdirs, with the same noise.
+
+python scripts/score_study.py --workdirs runs/compare-real-default/anofdiff/uci_robot/seed0 ... \
+    [--windows 5000] [--out results/score-study.json]
+
+For each workdir it computes the squared one-step error of every (timestep, window, step) once, for
+the calibration and test windows of the workdir's own data config, then scores every candidate from
+that one tensor and reports AUROC, AUPRC and F1_c (mean + 0.5 std of its calibration scores) per
+candidate, as JSON lines. "paper" is the project's parallel score (mean over K of the window's L2
+error); the others change only how the same errors are weighted and pooled, except "draws2", which
+averages the paper score over two noise draws. A workdir's test windows beyond --windows are a fixed
+random subset (0: all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from sklearn import metrics as skm
+
+from anofjax import diffusion, inference, metrics, scoring, sources
+from anofjax.data import scaling
+from anofjax.methods import anofdiff
+
+
+def step_errors(spec, net, w: dict, timesteps, key, chunk: int = 256) -> np.ndarray:
+  """[K, N, L] squared one-step errors (summed over channels) of scaled windows, noise as the scorer's."""
+  sched = spec.schedule()
+  ts = jnp.asarray(timesteps, jnp.int32)
+  err = functools.partial(diffusion.one_step_error, spec, net, sched, target="posterior_mean", per_step=True)
+  over_k = jax.jit(jax.vmap(jax.vmap(err, in_axes=(0, 0, 0, None, 0, 0)), in_axes=(None, None, None, 0, 0, 0)))
+  x0, ctx, c = diffusion.roles(spec, w)
+  eps, z = scoring.draw_noise(key, x0.shape, len(timesteps), x0.dtype)
+  out = []
+  for i in range(0, x0.shape[0], chunk):
+    s = slice(i, i + chunk)
+    out.append(np.asarray(over_k(x0[s], ctx[s], c[s], ts, eps[:, s], z[:, s])))
+  return np.concatenate(out, axis=1)
+
+
+def candidates(e: np.ndarray, cal: np.ndarray, timesteps) -> dict:
+  """{name: [N] scores} from errors e [K, N, L]; cal: the calibration errors, for standardising."""
+  win = np.sqrt(e.sum(-1))  # [K, N]: the paper's per-timestep window error
+  cal_win = np.sqrt(cal.sum(-1))
+  mu, sd = cal_win.mean(1, keepdims=True), cal_win.std(1, keepdims=True) + 1e-12
+  step = np.sqrt(e)  # [K, N, L]
+  top = lambda q: np.sort(step, axis=-1)[..., -q:].mean(-1).mean(0)
+  out = {"paper": win.mean(0), "standardised": ((win - mu) / sd).mean(0), "sum_squares": e.sum(-1).mean(0),
+         "max_step": step.max(-1).mean(0), "top8_steps": top(min(8, e.shape[-1])),
+         "max_over_t": ((win - mu) / sd).max(0)}
+  for i, t in enumerate(timesteps):
+    if t in (1, 30, 90):
+      out[f"t={t}"] = win[i]
+  return out
+
+
+def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
+  config = ml_collections.ConfigDict(json.load(open(f"{workdir}/config.json")))
+  s = inference.load(workdir)
+  recipe = s.meta["recipe"]
+  spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
+  timesteps = tuple(s.score["timesteps"])
+  splits = sources.load_splits(config.data, progress=False)
+  rng = np.random.default_rng(seed)
+  pick = lambda w: w.take(np.sort(rng.choice(len(w), windows, replace=False))) if 0 < windows < len(w) else w
+  cal, test = pick(splits["calibration"]), pick(splits["test"])
+  scaled = lambda w: scaling.apply_windows(s.params["scaler"], w.roles())
+  key = jax.random.PRNGKey(seed)
+  e_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 0))
+  e_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 1))
+  c_cal, c_test = candidates(e_cal, e_cal, timesteps), candidates(e_test, e_cal, timesteps)
+  e2_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 2))
+  e2_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 3))
+  c_cal["draws2"] = (c_cal["paper"] + np.sqrt(e2_cal.sum(-1)).mean(0)) / 2
+  c_test["draws2"] = (c_test["paper"] + np.sqrt(e2_test.sum(-1)).mean(0)) / 2
+  y = test.label.astype(bool)
+  rows = []
+  for name in c_test:
+    m = metrics.detection_metrics(c_test[name], test.label, c_cal[name])
+    rows.append(dict(workdir=workdir, task=config.data.task, candidate=name, AUROC=m["AUROC"], AUPRC=m["AUPRC"],
+                     F1_c=m["F1_c"], F1_best=m["F1_best"], n_test=int(len(y)),
+                     draw_correlation=float(np.corrcoef(c_test["paper"], np.sqrt(e2_test.sum(-1)).mean(0))[0, 1])))
+  return rows
+
+
+def main() -> None:
+  ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  ap.add_argument("--workdirs", nargs="+", required=True)
+  ap.add_argument("--windows", type=int, default=5000)
+  ap.add_argument("--out", default=None)
+  args = ap.parse_args()
+  rows = []
+  for wd in args.workdirs:
+    for r in study(wd, args.windows):
+      rows.append(r)
+      print(json.dumps(r), flush=True)
+  if args.out:
+    with open(args.out, "w") as f:
+      json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,58 @@
+"""Evaluation's metrics beyond the paper's (hand-computed cases) and its window subsets for chain scorers."""
+
+import numpy as np
+import pytest
+
+from anofjax import evaluation, metrics
+from anofjax.data import windows
+from configs import placement as placement_config
+
+
+def test_quantile_threshold_is_the_calibration_quantile():
+  assert metrics.quantile_threshold(np.arange(101.0), 0.99) == pytest.approx(99.0)
+
+
+def test_event_recall_and_delay_by_hand():
+  """Three events (episodes 1, 2, 3) and a normal episode 0, tau = 0.5. Event 1: labelled windows start
+  at 10, 11, 12 and first score above tau at 12 (delay 2). Event 2: never above tau (missed). Event 3:
+  above tau at once (delay 0). A high score on a normal window is no detection of anything."""
+  episode = np.array([0, 0, 1, 1, 1, 1, 2, 2, 3])
+  start = np.array([0, 1, 9, 10, 11, 12, 5, 6, 30])
+  label = np.array([0, 0, 0, 1, 1, 1, 1, 1, 1])
+  score = np.array([0.9, 0.1, 0.9, 0.2, 0.3, 0.8, 0.1, 0.4, 0.7])
+  m = metrics.event_metrics(score, label, episode, start, threshold=0.5)
+  assert m == dict(event_recall=pytest.approx(2 / 3), events=3, event_delay=pytest.approx(1.0))
+  assert metrics.event_metrics(score, label, episode, start, threshold=0.95)["event_delay"] is None
+  with pytest.raises(ValueError, match="at least one labelled"):
+    metrics.event_metrics(score, np.zeros_like(label), episode, start, 0.5)
+
+
+class _Fake:
+  """A detector whose score is the window's force mean; "chain" is a multi-step chain scorer."""
+
+  name, scorers, chains = "Fake", ("plain", "chain"), {"chain": "chain_windows"}
+
+  def score(self, w, scorer, key, batch_size):
+    return w["force"].mean(axis=(1, 2))
+
+
+def _split(rng, n, anomalous=False):
+  label = (np.arange(n) % 2 == 0).astype(np.uint8) if anomalous else np.zeros(n, np.uint8)
+  f = rng.standard_normal((n, 4, 1)).astype(np.float32) + 3.0 * label[:, None, None]
+  return windows.Windows(f, np.zeros((n, 4, 0), np.float32), np.zeros((n, 0), np.float32), label,
+                         np.arange(n) // 10, np.arange(n) % 10)
+
+
+@pytest.mark.parametrize("chain_windows, expected", [(0, 60), (20, 20)])
+def test_a_chain_scorer_sees_a_fixed_subset_of_chain_windows(chain_windows, expected):
+  rng = np.random.default_rng(0)
+  splits = {"calibration": _split(rng, 40), "test": _split(rng, 60, anomalous=True)}
+  splits["test_kind"] = np.where(splits["test"].label == 1, "bump", "normal")
+  cfg = placement_config.get_config("smoke")
+  cfg.unlock()
+  cfg.eval.chain_windows = chain_windows
+  rows = {r["scorer"]: r for r in evaluation.evaluate(cfg, _Fake(), splits, progress=False)}
+  assert rows["plain"]["n_test"] == 60 and rows["plain"]["n_calibration"] == 40
+  assert rows["chain"]["n_test"] == expected and rows["chain"]["n_calibration"] == min(expected, 40)
+  assert rows["plain"]["AUROC"] > 0.9 and rows["plain"]["event_recall"] == 1.0
+  assert {"F1_q99", "VUS_ROC", "VUS_PR", "events"} <= set(rows["plain"])
