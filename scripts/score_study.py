@@ -24,7 +24,7 @@ import ml_collections
 import numpy as np
 from sklearn import metrics as skm
 
-from anofjax import diffusion, inference, metrics, scoring, sources
+from anofjax import diffusion, inference, metrics, schedule, scoring, sources
 from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
@@ -44,16 +44,19 @@ def step_errors(spec, net, w: dict, timesteps, key, chunk: int = 256) -> np.ndar
   return np.concatenate(out, axis=1)
 
 
-def candidates(e: np.ndarray, cal: np.ndarray, timesteps) -> dict:
-  """{name: [N] scores} from errors e [K, N, L]; cal: the calibration errors, for standardising."""
+def candidates(e: np.ndarray, cal: np.ndarray, timesteps, weights: np.ndarray) -> dict:
+  """{name: [N] scores} from errors e [K, N, L]; cal: the calibration errors, for standardising;
+  weights [K]: w_t of the posterior-mean error w_t ||eps_hat - eps|| (schedule.eps_weight)."""
   win = np.sqrt(e.sum(-1))  # [K, N]: the paper's per-timestep window error
+  low = np.asarray(timesteps) <= 30
   cal_win = np.sqrt(cal.sum(-1))
   mu, sd = cal_win.mean(1, keepdims=True), cal_win.std(1, keepdims=True) + 1e-12
   step = np.sqrt(e)  # [K, N, L]
   top = lambda q: np.sort(step, axis=-1)[..., -q:].mean(-1).mean(0)
   out = {"paper": win.mean(0), "standardised": ((win - mu) / sd).mean(0), "sum_squares": e.sum(-1).mean(0),
          "max_step": step.max(-1).mean(0), "top8_steps": top(min(8, e.shape[-1])),
-         "max_over_t": ((win - mu) / sd).max(0)}
+         "max_over_t": ((win - mu) / sd).max(0), "eps_norm": (win / weights[:, None]).mean(0),
+         "t<=30": win[low].mean(0), "t<=30_squares": e.sum(-1)[low].mean(0)}
   for i, t in enumerate(timesteps):
     if t in (1, 30, 90):
       out[f"t={t}"] = win[i]
@@ -74,7 +77,8 @@ def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
   key = jax.random.PRNGKey(seed)
   e_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 0))
   e_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 1))
-  c_cal, c_test = candidates(e_cal, e_cal, timesteps), candidates(e_test, e_cal, timesteps)
+  weights = np.asarray(schedule.eps_weight(spec.schedule(), jnp.asarray(timesteps)))
+  c_cal, c_test = candidates(e_cal, e_cal, timesteps, weights), candidates(e_test, e_cal, timesteps, weights)
   e2_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 2))
   e2_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 3))
   c_cal["draws2"] = (c_cal["paper"] + np.sqrt(e2_cal.sum(-1)).mean(0)) / 2
