@@ -1,7 +1,8 @@
 """How to pool AnoF-Diff's one-step errors: candidates scored on trained workdirs, with the same noise.
 
 python scripts/score_study.py --workdirs runs/compare-real-default/anofdiff/uci_robot/seed0 ... \
-    [--windows 5000] [--out results/score-study.json]
+    [--windows 5000] [--out study.json]
+python scripts/score_study.py --tables study-*.json     # candidates x tasks, mean over seeds
 
 For each workdir it computes the squared one-step error of every (timestep, window, step) once, for
 the calibration and test windows of the workdir's own data config, then scores every candidate from
@@ -93,11 +94,30 @@ def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
   return rows
 
 
+def table(rows: list[dict], metric: str) -> str:
+  """Markdown: candidates x tasks, the mean of `metric` over each task's workdirs (seeds), its change
+  from "paper" per task, and the mean over tasks."""
+  tasks = sorted({r["task"] for r in rows})
+  cands = list(dict.fromkeys(r["candidate"] for r in rows))
+  mean = {(c, t): float(np.mean([r[metric] for r in rows if r["candidate"] == c and r["task"] == t]))
+          for c in cands for t in tasks}
+  seeds = {t: len({r["workdir"] for r in rows if r["task"] == t}) for t in tasks}
+  head = f"| {metric} | " + " | ".join(f"{t} ({seeds[t]})" for t in tasks) + " | mean | worst change |"
+  lines = [head, "|" + "---|" * (len(tasks) + 3)]
+  for c in cands:
+    delta = [mean[(c, t)] - mean[("paper", t)] for t in tasks]
+    cells = [f"{mean[(c, t)]:.3f}" for t in tasks]
+    lines.append(f"| {c} | " + " | ".join(cells) + f" | {np.mean([mean[(c, t)] for t in tasks]):.3f} | "
+                 f"{min(delta):+.3f} |")
+  return "\n".join(lines)
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-  ap.add_argument("--workdirs", nargs="+", required=True)
+  ap.add_argument("--workdirs", nargs="*", default=[])
   ap.add_argument("--windows", type=int, default=5000)
   ap.add_argument("--out", default=None)
+  ap.add_argument("--tables", nargs="*", default=[], help="study JSON files: print the AUROC and AUPRC tables")
   args = ap.parse_args()
   rows = []
   for wd in args.workdirs:
@@ -107,6 +127,10 @@ def main() -> None:
   if args.out:
     with open(args.out, "w") as f:
       json.dump(rows, f, indent=1)
+  for path in args.tables:
+    rows += json.load(open(path))
+  if args.tables:
+    print(table(rows, "AUROC") + "\n\n" + table(rows, "AUPRC"))
 
 
 if __name__ == "__main__":

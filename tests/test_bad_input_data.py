@@ -126,8 +126,9 @@ def test_load_splits_prints_files_and_windows_per_split(tmp_path, capsys):
   per_file = N - L + 1
   assert f"train: 2 episodes ({os.path.join(root, 'train')}) -> {2 * per_file} windows" in out, out
   assert f"calibration: 1 episodes ({os.path.join(root, 'calibration')}) -> {per_file} windows" in out, out
-  # test: every window of the normal file, and the windows of the anomalous one that hold a labelled step
-  assert f"test: 2 episodes ({os.path.join(root, 'test')}) -> {per_file + 10 + L - 1} windows" in out, out
+  # test: every window of the normal file; of the anomalous one (labelled 20..29), those that hold a
+  # labelled step and those that end before step 20 (pre-onset, normal), not the aftermath
+  assert f"test: 2 episodes ({os.path.join(root, 'test')}) -> {per_file + 10 + L - 1 + 20 - L + 1} windows" in out, out
   assert "notes.txt" in out and "not .csv" in out, out
 
 

@@ -74,7 +74,9 @@ def test_layout_loads_roles_quaternions_and_labels(tmp_path):
   sp = windows.paper_splits(eps["train"], eps["calibration"], test, 16, 1, 0, 0, 0)
   assert len(sp["train"]) == 6 * (80 - 15) and len(sp["calibration"]) == 3 * (80 - 15)
   n_anom_windows = 3 * (20 + 15)  # windows holding a step of the 20-step anomaly
-  assert len(sp["test"]) == 3 * (80 - 15) + n_anom_windows and sp["test"].label.sum() == n_anom_windows
+  n_pre_onset = 3 * (40 - 16 + 1)  # windows of the anomalous files that end before step 40: normal
+  assert len(sp["test"]) == 3 * (80 - 15) + n_anom_windows + n_pre_onset
+  assert sp["test"].label.sum() == n_anom_windows
 
 
 @pytest.mark.parametrize("damage, match", [
