@@ -65,12 +65,12 @@ def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None
       raise SystemExit(0)
     rest = fv([prog] + argv)
   except (AttributeError, KeyError) as e:  # ml_collections' config_flags on an unknown --config.* key
-    _usage_error(prog, "unknown config key " + str(e).strip("'\"").replace("\\n", " ").replace("\\'", "'"))
+    usage_error(prog, "unknown config key " + str(e).strip("'\"").replace("\\n", " ").replace("\\'", "'"))
   except flags.Error as e:
     missing = re.match(r"flag --(\w+)=None: Flag --\w+ must have a value other than None", str(e))
-    _usage_error(prog, f"--{missing.group(1)} is required" if missing else str(e))
+    usage_error(prog, f"--{missing.group(1)} is required" if missing else str(e))
   if len(rest) > 1:
-    _usage_error(prog, f"unexpected arguments {rest[1:]} (flags are --name=value)")
+    usage_error(prog, f"unexpected arguments {rest[1:]} (flags are --name=value)")
   return fv
 
 
@@ -91,9 +91,5 @@ def _help(fv: flags.FlagValues) -> str:
 
 def usage_error(prog: str, message: str):
   """Exit 2 with `prog: message` on stderr, as a bad flag does."""
-  _usage_error(prog, message)
-
-
-def _usage_error(prog: str, message: str):
   print(f"{prog}: {message}\nTry {prog} --help.", file=sys.stderr)
   raise SystemExit(2)

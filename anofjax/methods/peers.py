@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from anofjax.methods import iforest
+
 NAME = "Peer"
 DEFAULTS = {"detector": "KNN", "features": "stats", "max_train": 5000}
 SMOKE = {"max_train": 500}
@@ -45,12 +47,10 @@ def window_statistics(x: np.ndarray) -> np.ndarray:
 
 def features(batch: dict, kind: str) -> np.ndarray:
   """[N, F] features of a scaled batch {force [N, L, Df], state [N, L, Ds], cond [N, Dc]}."""
+  if kind == "flat":
+    return iforest.features(batch)
   f, s, c = (np.asarray(batch[k], np.float32) for k in ("force", "state", "cond"))
-  series = np.concatenate([f, s], -1)
-  if kind == "stats":
-    return np.concatenate([window_statistics(series), c], -1)
-  n, length = f.shape[:2]
-  return np.concatenate([series, np.repeat(c[:, None, :], length, axis=1)], -1).reshape(n, -1)
+  return np.concatenate([window_statistics(np.concatenate([f, s], -1)), c], -1)
 
 
 def _make(detector: str, seed: int):
