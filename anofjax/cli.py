@@ -40,14 +40,18 @@ def define_int_list(name: str, default, help_string: str, fv: flags.FlagValues, 
                serializer=flags.CsvListSerializer(","))
 
 
-def define_timesteps(fv: flags.FlagValues) -> None:
+def define_score_settings(fv: flags.FlagValues) -> None:
   define_int_list("timesteps", None, "AnoF-Diff's K noise levels, e.g. --timesteps=1,10,20 (default: the "
                   "method's)", fv, lower_bound=1)
+  flags.DEFINE_enum("error", None, ["squared", "norm"], "how AnoF-Diff's error at each timestep enters the "
+                    "mean (default: the method's; the paper's score: --timesteps=1,10,20,30,40,50,60,70,80,90 "
+                    "--error=norm)", flag_values=fv)
 
 
 def score_settings(fv: flags.FlagValues) -> dict:
   """The score settings given on the command line (for anofjax.inference.load)."""
-  return {} if fv.timesteps is None else {"timesteps": tuple(fv.timesteps)}
+  out = {} if fv.timesteps is None else {"timesteps": tuple(fv.timesteps)}
+  return out if fv.error is None else dict(out, error=fv.error)
 
 
 def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None, prog: str,

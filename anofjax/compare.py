@@ -27,7 +27,7 @@ import numpy as np
 from absl import flags
 from ml_collections import config_flags
 
-from anofjax import cli
+from anofjax import cli, evaluation
 from anofjax.data import real
 
 
@@ -117,13 +117,32 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   path = os.path.join(wd, "eval.json")
   if os.path.exists(path):
     saved = os.path.join(wd, "config.json")
-    if os.path.exists(saved):  # a finished run of other data or settings is not this cell's result
-      checkpoint.check_same_config(train_lib.defining_config(ml_collections.ConfigDict(json.load(open(saved)))),
-                                   train_lib.defining_config(config), wd)
-    return json.load(open(path))["rows"]
-  if finished_only:
+    if not os.path.exists(saved):
+      return json.load(open(path))["rows"]
+    saved = json.load(open(saved))
+    # A finished run of other data or training settings is not this cell's result: an error.
+    checkpoint.check_same_config(train_lib.defining_config(ml_collections.ConfigDict(saved)),
+                                 train_lib.defining_config(config), wd)
+    stale = _stale(saved, json.loads(config.to_json()))
+    if not stale:
+      return json.load(open(path))["rows"]
+    # Scored with other eval settings (e.g. another K): its fitted detector is scored again.
+    if finished_only:
+      print(f"{wd}: skipped, scored with other eval settings ({stale}); run without --finished_only to "
+            "score it again", file=sys.stderr)
+      return []
+    print(f"{wd}: scoring again ({stale})", flush=True)
+  elif finished_only:
     return []
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
+
+
+def _stale(saved: dict, current: dict) -> str:
+  """The eval settings of a finished run that differ from this run's, as 'eval.KEY: OLD -> NEW' (empty if
+  none). A score setting an older run's config lacks had its value of that time (evaluation.row_settings);
+  any other key it lacks is taken as this run's."""
+  old, new = evaluation.row_settings(saved), evaluation.row_settings(current)
+  return "; ".join(f"eval.{k}: {old[k]} -> {new[k]}" for k in new if k in old and old[k] != new[k])
 
 
 def row_label(r: dict) -> str | None:

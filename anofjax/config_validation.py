@@ -95,3 +95,6 @@ def validate(config: ml_collections.ConfigDict) -> None:
   dtype = _get(config, "eval.score_dtype")
   if dtype is not None and dtype not in ("float32", "bfloat16"):
     raise ConfigError(f"config.eval.score_dtype = {dtype!r}: must be 'float32' or 'bfloat16'")
+  error = _get(config, "eval.error")
+  if error is not None and error not in ("norm", "squared"):
+    raise ConfigError(f"config.eval.error = {error!r}: must be 'squared' or 'norm' (the paper's)")

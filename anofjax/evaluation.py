@@ -9,7 +9,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import metrics, range_metrics
+from anofjax import methods, metrics, range_metrics
 
 
 def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
@@ -34,6 +34,25 @@ def by_kind(scores: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
     y = np.r_[np.zeros(normal.sum()), np.ones(pos.sum())]
     out[str(k)] = dict(AUROC=float(roc_auc_score(y, np.r_[scores[normal], scores[pos]])), n=int(pos.sum()))
   return out
+
+
+# The eval keys every detector's rows depend on; a method adds its score settings and chain subsets.
+ROW_KEYS = ("seed", "k_std", "f1_quantile", "default_only")
+
+
+def row_settings(config: dict) -> dict:
+  """The config.eval settings (a config.json as a dict) that the eval rows of its method depend on:
+  the metrics' and the noise's, the method's score settings (AnoF-Diff's K timesteps, ...) less those
+  that only split the work, and the window subsets of its chain scorers. Two configs with the same
+  settings give the same eval.json from one fitted detector."""
+  module = methods.module(config["model"]["method"])
+  chains = getattr(module, "CHAINS", {})
+  keys = set(ROW_KEYS) | set(chains.values()) | {"iterative"} & set(chains)
+  score = set(getattr(module, "SCORE_DEFAULTS", {})) - set(getattr(module, "SCORE_INVARIANT", ()))
+  # A score setting an older run did not record had the value of that time (LEGACY_SCORE, else today's).
+  legacy = dict(getattr(module, "SCORE_DEFAULTS", {}), **getattr(module, "LEGACY_SCORE", {}))
+  e = dict({k: legacy[k] for k in score}, **config["eval"])
+  return {k: list(e[k]) if isinstance(e[k], tuple) else e[k] for k in sorted(keys | score) if k in e}
 
 
 def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress: bool = True,

@@ -7,6 +7,7 @@ SHA-256 of the StableHLO (format "anofjax-scorer-v2"): `load` refuses a damaged 
 otherwise load and score NaN, and warns that a v1 file (no checksum) cannot be verified.
 
 python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams=1] [--timesteps=1,10,20]
+                         [--error=norm]
 exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
 """
 
@@ -108,7 +109,7 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_string("out", None, "the file to write, e.g. socket.anofjax", required=True, flag_values=fv)
   flags.DEFINE_integer("streams", 1, "windows per call (robots scored together)", lower_bound=1,
                        flag_values=fv)
-  cli.define_timesteps(fv)
+  cli.define_score_settings(fv)
 
 
 def main(argv=None) -> None:

@@ -1,7 +1,7 @@
 """Restore a trained workdir into a scorer: the one path from a checkpoint to scores.
 
 `load(workdir, **score)` rebuilds the method from the checkpoint's recipe (what defines the parameters)
-plus score settings given now, so a workdir trained with K = 10 noise levels can be scored with
+plus score settings given now, so a workdir evaluated with one set of noise levels can be scored with
 `timesteps=(1, 10, 20)`, another chunk or dtype, without retraining. Every entry point (evaluate.py,
 `anofjax.load_scorer`, export, online evaluation, replay, the benchmarks) goes through it, so a
 workdir scores the same way everywhere unless told otherwise:
@@ -63,11 +63,10 @@ def read_calibration(workdir: str) -> dict | None:
 
 
 def calibration_score(calibration: dict, meta: dict) -> dict:
-  """The score settings a calibration was made with (files written before they were recorded: the
-  method's defaults, the only settings they could have had)."""
-  if "score" in calibration:
-    return calibration["score"]
-  return methods.from_recipe(meta["recipe"]).score
+  """The score settings a calibration was made with. Those it did not record (all of them in older
+  files) were the method's defaults of that time, which its LEGACY_SCORE names where they have changed."""
+  legacy = getattr(methods.module(meta["recipe"]["method"]), "LEGACY_SCORE", {})
+  return dict(methods.from_recipe(meta["recipe"], legacy).score, **calibration.get("score", {}))
 
 
 def load(workdir: str, scorer: str | None = None, **score) -> Scorer:

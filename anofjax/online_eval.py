@@ -97,7 +97,7 @@ def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], tau
 def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
         seed: int = 0, batch: int = 256, progress: bool = True, **score) -> dict:
   """Calibrate tau on `runs` normal calibration episodes, stream the test episodes, write online.json.
-  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's K = 10)."""
+  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's SCORE_DEFAULTS)."""
   from anofjax import sources  # the edge that reads episodes
 
   if rule not in RULES:
@@ -153,7 +153,7 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_float("k_std", 0.5, "k of the mean_std rule (mean + k std)", flag_values=fv)
   flags.DEFINE_float("false_alarm_rate", 0.01, "per window, for the quantile rule", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
-  cli.define_timesteps(fv)
+  cli.define_score_settings(fv)
 
 
 def main(argv=None) -> None:

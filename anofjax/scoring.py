@@ -21,6 +21,12 @@ from anofjax import diffusion
 from anofjax.data import scaling
 
 PAPER_TIMESTEPS = (1, 10, 20, 30, 40, 50, 60, 70, 80, 90)
+# How a window's error at one timestep enters the mean over K: its L2 norm (the paper's Eq. 9) or its square.
+ERRORS = ("norm", "squared")
+# The default score: the squared error at t <= 30, chosen over the paper's on the simulated tasks, UCI and
+# IPA together (docs/results.md, "The one-step score"); the paper's is PAPER_TIMESTEPS with "norm".
+DEFAULT_TIMESTEPS = (1, 10, 20, 30)
+DEFAULT_ERROR = "squared"
 
 
 def check_windows(length: int, dims: dict, windows: dict) -> None:
@@ -105,9 +111,11 @@ def draw_noise(key, shape, k: int, dtype=jnp.float32):
   return tuple(jnp.moveaxis(jax.random.normal(kk, full, dtype), 1, 0) for kk in (k_eps, k_z))
 
 
-def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timesteps=PAPER_TIMESTEPS,
-                    target: str = "posterior_mean", chunk: int = DEFAULT_CHUNK, dtype: str = "float32"):
-  """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 for scaled windows: [N].
+def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timesteps=DEFAULT_TIMESTEPS,
+                    target: str = "posterior_mean", chunk: int = DEFAULT_CHUNK, dtype: str = "float32",
+                    error: str = DEFAULT_ERROR):
+  """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 ("norm") or of its square ("squared") for
+  scaled windows: [N].
 
   chunk: run the network on at most this many windows (x K) at a time, in a loop inside the jitted
     function over equal chunks (0: all N at once). The noise is drawn for all N first, so scores do
@@ -117,6 +125,7 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
   """
   if dtype not in DTYPES:
     raise ValueError(f"scoring dtype must be one of {DTYPES}, got {dtype!r}")
+  check_error(error)
   sched = spec.schedule()
   ts = jnp.asarray(timesteps, jnp.int32)
   x0, ctx, c = diffusion.roles(spec, batch)
@@ -130,7 +139,8 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
 
   def block(args):
     x0, ctx, c, eps, z = args
-    return jnp.mean(over_k(x0, ctx, c, ts, eps, z), axis=0)
+    e = over_k(x0, ctx, c, ts, eps, z)
+    return jnp.mean(e * e if error == "squared" else e, axis=0)
 
   n = x0.shape[0]
   if chunk <= 0 or n <= chunk:
@@ -159,6 +169,11 @@ def iterative_scores(spec: diffusion.Spec, net_params, batch: dict, key, start: 
   return jnp.sqrt(jnp.sum((x0 - x_hat) ** 2, axis=(1, 2)))
 
 
+def check_error(error: str) -> None:
+  if error not in ERRORS:
+    raise ValueError(f"eval.error must be one of {ERRORS}, got {error!r}")
+
+
 def check_timesteps(spec: diffusion.Spec, timesteps, start=None) -> None:
   ts = np.asarray(timesteps)
   if ts.min() < 1 or ts.max() > spec.num_steps:
@@ -171,12 +186,14 @@ def _dims(spec: diffusion.Spec) -> dict:
   return {"force": spec.force_dim, "state": spec.state_dim, "cond": spec.cond_dim}
 
 
-def make_parallel_score_fn(spec: diffusion.Spec, timesteps=PAPER_TIMESTEPS, target: str = "posterior_mean",
-                           chunk: int = DEFAULT_CHUNK, dtype: str = "float32"):
-  """The parallel one-step scorer of AnoF-Diff on raw windows: score_fn(params, windows, key) -> [N]."""
+def make_parallel_score_fn(spec: diffusion.Spec, timesteps=DEFAULT_TIMESTEPS, target: str = "posterior_mean",
+                           chunk: int = DEFAULT_CHUNK, dtype: str = "float32", error: str = DEFAULT_ERROR):
+  """The parallel one-step scorer of AnoF-Diff on raw windows: score_fn(params, windows, key) -> [N].
+  The paper's score: timesteps=PAPER_TIMESTEPS, error="norm"."""
   check_timesteps(spec, timesteps)
+  check_error(error)
   fn = functools.partial(parallel_scores, spec, timesteps=tuple(timesteps), target=target, chunk=chunk,
-                         dtype=dtype)
+                         dtype=dtype, error=error)
   return raw_score_fn(fn, spec.length, _dims(spec))
 
 

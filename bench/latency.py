@@ -38,7 +38,7 @@ def main() -> None:
                           down_dims=tuple(int(d) for d in down.split(",")))
     params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
               "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
-    fn = scoring.make_parallel_score_fn(spec)  # K = 10, the paper's timesteps
+    fn = scoring.make_parallel_score_fn(spec, timesteps=scoring.PAPER_TIMESTEPS)  # K = 10
   out = dict(machine=f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
                      f"{jax.devices()[0].platform}", workdir=args.workdir, down_dims=down, length=length, K=k,
              rows=[])

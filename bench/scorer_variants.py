@@ -45,7 +45,7 @@ def compile_variant(variant: str, spec, params, windows, key):
       unet.mish = lambda x: x * jnp.tanh(jax.nn.softplus(x))
     if i < 2:
       unet.GroupNorm = FlaxGroupNorm
-    fn = scoring.make_parallel_score_fn(spec, chunk=scoring.DEFAULT_CHUNK if i >= 3 else 0,
+    fn = scoring.make_parallel_score_fn(spec, timesteps=scoring.PAPER_TIMESTEPS, chunk=scoring.DEFAULT_CHUNK if i >= 3 else 0,
                                         dtype="bfloat16" if i >= 4 else "float32")
     return jax.jit(fn).lower(params, windows, key).compile()
   finally:

@@ -180,7 +180,7 @@ def check_against_jax(spec, params, tnet, score) -> dict:
   # The JAX scorer's noise: the same draw as scoring.parallel_scores makes from this key.
   key = jax.random.PRNGKey(0)
   noise = scoring.draw_noise(key, w["force"].shape, 10)[0]
-  s_jax = scoring.parallel_scores(spec, params["net"], w, key, chunk=0)
+  s_jax = scoring.parallel_scores(spec, params["net"], w, key, timesteps=scoring.PAPER_TIMESTEPS, chunk=0)
   with torch.inference_mode():
     s_torch = score(_t(x["force"]), _t(x["state"]), _t(x["cond"]), _t(noise)).numpy()
   return {"eps_max_abs_diff": float(np.max(np.abs(eps_torch - np.asarray(eps_jax)))),
@@ -228,7 +228,7 @@ def main() -> None:
   print(f"check vs JAX: {out['check']}", file=sys.stderr, flush=True)
   if out["check"]["eps_max_abs_diff"] > 1e-3 or out["check"]["score_max_abs_diff"] > 1e-3:
     raise SystemExit("the PyTorch network does not compute what the JAX one does; not timing it")
-  jfn = jax.jit(scoring.make_parallel_score_fn(spec))
+  jfn = jax.jit(scoring.make_parallel_score_fn(spec, timesteps=scoring.PAPER_TIMESTEPS))
   compiled = None if args.no_compile else torch.compile(score)
   key = jax.random.PRNGKey(0)
   for b in args.batches:

@@ -83,7 +83,8 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   t.log_every = 50
 
   c.eval = e = ml_collections.ConfigDict()
-  e.timesteps = tuple(score["timesteps"])  # K = 10, as in the paper: 1, 10, 20, ..., 90
+  e.timesteps = tuple(score["timesteps"])  # K = 4: 1, 10, 20, 30 (the paper's K = 10: 1, 10, ..., 90)
+  e.error = score["error"]  # "squared" error per timestep, or its "norm" (the paper's Eq. 9)
   e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
   e.f1_quantile = 0.99  # F1_q threshold: this quantile of the calibration scores
@@ -94,7 +95,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   e.iterative = True
   e.iterative_start = score["iterative_start"]  # the full reverse chain, as in the paper
   e.iterative_clip = score["iterative_clip"]  # clip each step's x0 prediction to the scaled range (0 = off)
-  e.iterative_windows = 1000  # per split; the chain costs T / K = 10x the parallel score
+  e.iterative_windows = 1000  # per split; the chain costs T / K = 25x the parallel score
   e.chain_windows = 0  # per split, for other methods' multi-step chains (ImDiffusion); 0: all
   e.default_only = False  # score with the method's default (first) scorer only, not its alternatives
 

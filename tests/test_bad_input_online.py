@@ -263,6 +263,9 @@ def test_online_eval_with_zero_runs_is_refused_naming_the_flag(tmp_path, capsys)
   with pytest.raises(SystemExit) as e:
     online_eval.main(["--workdir", str(tmp_path), "--runs", "0"])
   assert e.value.code == 2 and "flag --runs=0: 0 is not a positive integer" in capsys.readouterr().err
+  with pytest.raises(SystemExit) as e:
+    online_eval.main(["--workdir", str(tmp_path), "--error=mse"])
+  assert e.value.code == 2 and "flag --error=mse: value should be one of <squared|norm>" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------------ the scorer

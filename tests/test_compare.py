@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from anofjax import compare, detectors
+from anofjax.methods import anofdiff
 from configs import iforest as iforest_config
 
 
@@ -34,7 +35,7 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
     detectors.restore(other, str(tmp_path))
 
 
-def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatch):
+def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatch, capsys):
   monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   out, wd = str(tmp_path / "out"), str(tmp_path / "wd")
   sets = ["--config.train.steps=40", "--config.eval.iterative_windows=16", "--config.data.n_test=200",
@@ -45,7 +46,8 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   assert "| iForest |" in md and "| AnoF-Diff (parallel) |" in md and "| AnoF-Diff (iterative) |" in md
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
-  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 3 * 3  # 3 table rows x 3 metrics, one task
+  assert "| AnoF-Diff (paper) |" in md
+  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 4 * 3  # 4 table rows x 3 metrics, one task
   assert {r["metric"] for r in rows} >= {"AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"}
   seeds = {r["method"]: int(r["seeds"]) for r in rows}
   assert seeds["iForest"] == 1 and seeds["AnoF-Diff (parallel)"] == 2
@@ -58,6 +60,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   assert set(timed) == {"AnoF-Diff (iterative)", "AnoF-Diff (parallel)"} and "cores" in speed["machine"]
   assert timed["AnoF-Diff (iterative)"] > timed["AnoF-Diff (parallel)"]
   assert json.load(open(f"{wd}/anofdiff/placement/seed0/config.json"))["train"]["steps"] == 40
+
   # --finished_only trains nothing: seed 2 is absent, the table says two seeds per task
   again = str(tmp_path / "again")
   compare.main(["--out", again, "--workdir", wd, "--tasks=placement", "--methods=anofdiff", "--seeds=0,1,2",
@@ -65,6 +68,28 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   assert not os.path.exists(f"{wd}/anofdiff/placement/seed2")
   assert "| AnoF-Diff (parallel) |" in open(f"{again}/comparison.md").read()
   assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv"))} == {"2"}
+
+  # Other score settings: a finished cell is not tabulated as if it had them, and it is scored again
+  # from its checkpoint, without training again.
+  cell = f"{wd}/anofdiff/placement/seed0"
+  before = {r["scorer"]: r["AUROC"] for r in json.load(open(f"{cell}/eval.json"))["rows"]}
+  trained = open(f"{cell}/metrics.jsonl").read()
+  again = ["--out", out, "--workdir", wd, "--tasks=placement", "--methods=iforest,anofdiff", "--seeds=0",
+           "--variant=smoke", "--noprogress", "--nospeed", "--config.eval.timesteps=(1,10)"] + sets
+  capsys.readouterr()
+  compare.main(again + ["--finished_only"])
+  default = list(anofdiff.SCORE_DEFAULTS["timesteps"])
+  assert f"seed0: skipped, scored with other eval settings (eval.timesteps: {default} -> [1, 10])" in \
+      capsys.readouterr().err
+  assert {r["method"] for r in json.load(open(f"{out}/results.json"))} == {"iForest"}
+  compare.main(again)
+  after = {r["scorer"]: r["AUROC"] for r in json.load(open(f"{cell}/eval.json"))["rows"]}
+  assert after["parallel"] != before["parallel"] and after["paper"] == before["paper"]
+  assert open(f"{cell}/metrics.jsonl").read() == trained
+  assert json.load(open(f"{cell}/config.json"))["eval"]["timesteps"] == [1, 10]
+  capsys.readouterr()
+  compare.main(again + ["--finished_only"])
+  assert "skipped" not in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",

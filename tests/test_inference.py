@@ -56,12 +56,26 @@ def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before
   cfg, workdir, _ = smoke_run
   s = anofjax.inference.load(workdir)
   assert (s.name, s.length, s.dims) == ("parallel", cfg.data.window, {"force": 6, "state": 9, "cond": 0})
-  assert s.score["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.threshold is None and s.calibration is None
+  assert s.score["timesteps"] == [1, 10, 20, 30] and s.score["error"] == "squared"
+  assert s.threshold is None and s.calibration is None
   assert "timesteps" not in s.meta["recipe"]["hp"]  # the checkpoint stores what defines the parameters only
-  with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative'\\], not 'nope'"):
+  with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative', 'paper'\\], not 'nope'"):
     anofjax.inference.load(workdir, scorer="nope")
   with pytest.raises(ValueError, match="unknown score setting\\(s\\) \\['k'\\]"):
     anofjax.inference.load(workdir, k=3)
+
+
+def test_the_paper_scorer_is_the_papers_score_whatever_the_configured_one(smoke_run):
+  """"paper" is the parallel score at the paper's K = 10 with the norm error, fixed: the same scores as
+  the parallel scorer given those settings, and not the default's."""
+  cfg, workdir, _ = smoke_run
+  w, key = _windows(cfg), jax.random.PRNGKey(3)
+  paper = anofjax.inference.load(workdir, scorer="paper", timesteps=(1, 2))
+  as_settings = anofjax.inference.load(workdir, timesteps=scoring.PAPER_TIMESTEPS, error="norm")
+  default = anofjax.inference.load(workdir)
+  got = np.asarray(jax.jit(paper.fn)(paper.params, w, key))
+  np.testing.assert_array_equal(got, np.asarray(jax.jit(as_settings.fn)(as_settings.params, w, key)))
+  assert not np.allclose(got, np.asarray(jax.jit(default.fn)(default.params, w, key)))
 
 
 def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():
@@ -71,7 +85,7 @@ def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():
   legacy = dict(method="anofdiff", hp=dict(hp, timesteps=[1, 2], score_chunk=0, score_dtype="bfloat16"),
                 dims={"force": 2, "state": 1, "cond": 0}, length=8)
   model = methods.from_recipe(legacy)
-  assert model.score == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.PAPER_TIMESTEPS))
+  assert model.score == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.DEFAULT_TIMESTEPS))
   assert model.recipe["hp"] == dict(hp, down_dims=[8, 16])
   assert methods.from_recipe(legacy, {"timesteps": (5,)}).score["timesteps"] == [5]
 
@@ -94,9 +108,17 @@ def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_
   assert anofjax.inference.load(str(wd), score_chunk=0).threshold == 0.5
   assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
   assert anofjax.inference.load(str(wd), scorer="iterative").threshold is None
-  (wd / "online.json").write_text(json.dumps(dict(threshold=0.5, rule="max", calibration_runs=3)))  # older file
-  assert anofjax.inference.load(str(wd)).threshold == 0.5
-  assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
+  # Files written before calibrations recorded their settings, or before the error setting existed, were
+  # calibrated with the paper's score (K = 10, norm): no threshold for today's default score.
+  paper = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
+  recorded = {k: v for k, v in dict(default.score, timesteps=list(scoring.PAPER_TIMESTEPS)).items() if k != "error"}
+  for older in (dict(threshold=0.5, rule="max", calibration_runs=3), dict(threshold=0.5, scorer="parallel",
+                                                                          score=recorded)):
+    (wd / "online.json").write_text(json.dumps(older))
+    assert anofjax.inference.load(str(wd), **paper).threshold == 0.5
+    assert anofjax.inference.load(str(wd)).threshold is None
+    assert anofjax.inference.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS).threshold is None
+  assert anofjax.inference.load(str(wd), scorer="paper").threshold is None  # another scorer's name
 
 
 def test_a_checkpoint_that_stored_its_recipe_under_the_old_name_spec_loads_and_scores_alike(smoke_run, tmp_path):

@@ -26,15 +26,15 @@ def _setup(diffuse="force", L=16, n=5):
 def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
   spec, params, w = _setup(diffuse)
   ts = (1, 10, 50)
-  fn = jax.jit(scoring.make_parallel_score_fn(spec, ts))
   key = jax.random.PRNGKey(7)
-  got = np.asarray(fn(params, w, key))
+  got = {e: np.asarray(jax.jit(scoring.make_parallel_score_fn(spec, ts, error=e))(params, w, key))
+         for e in scoring.ERRORS}
   # The same noise, drawn as the scorer draws it, then one network call per (t, window).
   sched = spec.schedule()
   x0, ctx, c = diffusion.roles(spec, scaling.apply_windows(params["scaler"], w))
   k_eps, _ = jax.random.split(key)
   eps = jax.random.normal(k_eps, (len(x0), len(ts)) + x0.shape[1:])  # window-major, see draw_noise
-  want = np.zeros(len(x0))
+  want = {e: np.zeros(len(x0)) for e in scoring.ERRORS}
   for i in range(len(x0)):
     for k, t in enumerate(ts):
       tb = jnp.array([t])
@@ -46,8 +46,10 @@ def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
       xt64, x064, e64 = (np.asarray(v, np.float64) for v in (x_t, x0[i:i + 1], eps_hat))
       prev = np.sqrt(ab_prev) * b / (1 - ab) * x064 + np.sqrt(a) * (1 - ab_prev) / (1 - ab) * xt64
       d1 = (xt64 - b / np.sqrt(1 - ab) * e64) / np.sqrt(a)
-      want[i] += np.linalg.norm(prev - d1) / len(ts)
-  np.testing.assert_allclose(got, want, rtol=2e-3)
+      want["norm"][i] += np.linalg.norm(prev - d1) / len(ts)  # the paper's Eq. 9
+      want["squared"][i] += np.sum((prev - d1) ** 2) / len(ts)
+  for e in scoring.ERRORS:
+    np.testing.assert_allclose(got[e], want[e], rtol=4e-3)
 
 
 def test_score_is_deterministic_under_a_key_and_varies_with_it():

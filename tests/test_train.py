@@ -78,13 +78,13 @@ def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):
   on_disk = json.load(open(f"{workdir}/eval.json"))
   assert on_disk == json.loads(json.dumps(result))
   rows = {r["scorer"]: r for r in on_disk["rows"]}
-  assert set(rows) == {"parallel", "iterative"}
+  assert list(rows) == ["parallel", "iterative", "paper"]
   for r in rows.values():
     assert {"task", "method", "scorer", "F1_c", "F1_best", "AUROC", "AUPRC", "threshold"} <= set(r)
     assert r["task"] == "placement" and r["method"] == "AnoF-Diff"
     assert 0.0 <= r["F1_c"] <= r["F1_best"] + 1e-9 <= 1.0 + 1e-9
   assert rows["parallel"]["n_test"] == cfg.data.n_test
-  assert rows["iterative"]["n_test"] == cfg.eval.iterative_windows
+  assert rows["iterative"]["n_test"] == cfg.eval.iterative_windows and rows["paper"]["n_test"] == cfg.data.n_test
   assert set(rows["parallel"]["by_kind"]) <= {"push", "push_state", "obstruction"}
 
 

@@ -16,13 +16,17 @@ from anofjax.methods.base import Model
 NAME = "AnoF-Diff"
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
                 num_steps=100, beta_schedule="cosine")
-SCORE_DEFAULTS = dict(timesteps=scoring.PAPER_TIMESTEPS, target="posterior_mean", iterative_start=100,
-                      iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK, score_dtype="float32")
+SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
+                      iterative_start=100, iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK,
+                      score_dtype="float32")
 SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
 # Scorers that run a multi-step chain -> the config.eval key of their window subset (evaluation).
 CHAINS = {"iterative": "iterative_windows"}
 # Score settings that change how the work is split, not the scores (tested: chunked == one call).
 SCORE_INVARIANT = ("score_chunk",)
+# What files written before a score setting was recorded were scored with: the paper's score, the default
+# of that time (a calibration's tau, inference.calibration_score; a run's eval.json, evaluation.row_settings).
+LEGACY_SCORE = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
 
 
 def hp_from_config(config) -> dict:
@@ -33,7 +37,7 @@ def hp_from_config(config) -> dict:
 
 def score_from_config(config) -> dict:
   e = config.eval
-  return dict(timesteps=tuple(e.timesteps), target=e.target, iterative_start=e.iterative_start,
+  return dict(timesteps=tuple(e.timesteps), error=e.error, target=e.target, iterative_start=e.iterative_start,
               iterative_clip=e.iterative_clip, score_chunk=e.score_chunk, score_dtype=e.score_dtype)
 
 
@@ -48,17 +52,21 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
   """hp: DEFAULTS' keys (what a checkpoint stores); score: SCORE_DEFAULTS' keys."""
   spec = make_spec(hp, dims, length)
   scoring.check_timesteps(spec, score["timesteps"], score["iterative_start"])
+  scoring.check_error(score["error"])
   sched = spec.schedule()
 
   def loss(params, batch, key):
     x0, ctx, c = diffusion.roles(spec, batch)
     return diffusion.eps_loss(spec, params, sched, x0, ctx, c, key)
 
+  one_step = functools.partial(scoring.parallel_scores, spec, target=score["target"], chunk=score["score_chunk"],
+                               dtype=score["score_dtype"])
+  # "paper" is last so that the earlier scorers keep their noise keys (evaluation folds in the index).
   scorers = {
-      "parallel": functools.partial(scoring.parallel_scores, spec, timesteps=tuple(score["timesteps"]),
-                                    target=score["target"], chunk=score["score_chunk"], dtype=score["score_dtype"]),
+      "parallel": functools.partial(one_step, timesteps=tuple(score["timesteps"]), error=score["error"]),
       "iterative": functools.partial(scoring.iterative_scores, spec, start=score["iterative_start"],
                                      clip=score["iterative_clip"]),
+      "paper": functools.partial(one_step, timesteps=scoring.PAPER_TIMESTEPS, error="norm"),
   }
   return Model(name=NAME if spec.diffuse == "force" else "Diffusion ablation",
                recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
