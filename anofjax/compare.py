@@ -123,7 +123,7 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
     # A finished run of other data or training settings is not this cell's result: an error.
     checkpoint.check_same_config(train_lib.defining_config(ml_collections.ConfigDict(saved)),
                                  train_lib.defining_config(config), wd)
-    stale = _stale(saved, json.loads(config.to_json()))
+    stale = _stale(saved, json.loads(config.to_json()), json.loads(get_config(method, task, variant).to_json()))
     if not stale:
       return json.load(open(path))["rows"]
     # Scored with other eval settings (e.g. another K): its fitted detector is scored again.
@@ -137,10 +137,12 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
 
 
-def _stale(saved: dict, current: dict) -> str:
+def _stale(saved: dict, current: dict, default: dict) -> str:
   """The eval settings of a finished run that differ from this run's, as 'eval.KEY: OLD -> NEW' (empty if
-  none). A score setting an older run's config lacks had its value of that time (evaluation.row_settings);
-  any other key it lacks is taken as this run's."""
+  none). A key an older run's config lacks had the value of that time: a score setting its method's
+  (evaluation.row_settings), any other the entry's default config's (`default`)."""
+  saved = dict(saved, eval={k: v for k, v in default["eval"].items() if k not in evaluation.score_keys(saved)}
+               | saved["eval"])
   old, new = evaluation.row_settings(saved), evaluation.row_settings(current)
   return "; ".join(f"eval.{k}: {old[k]} -> {new[k]}" for k in new if k in old and old[k] != new[k])
 

@@ -40,6 +40,12 @@ def by_kind(scores: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
 ROW_KEYS = ("seed", "k_std", "f1_quantile", "default_only")
 
 
+def score_keys(config: dict) -> set:
+  """The score settings of a config.json's method that change its scores (AnoF-Diff's timesteps, ...)."""
+  module = methods.module(config["model"]["method"])
+  return set(getattr(module, "SCORE_DEFAULTS", {})) - set(getattr(module, "SCORE_INVARIANT", ()))
+
+
 def row_settings(config: dict) -> dict:
   """The config.eval settings (a config.json as a dict) that the eval rows of its method depend on:
   the metrics' and the noise's, the method's score settings (AnoF-Diff's K timesteps, ...) less those
@@ -48,7 +54,7 @@ def row_settings(config: dict) -> dict:
   module = methods.module(config["model"]["method"])
   chains = getattr(module, "CHAINS", {})
   keys = set(ROW_KEYS) | set(chains.values()) | {"iterative"} & set(chains)
-  score = set(getattr(module, "SCORE_DEFAULTS", {})) - set(getattr(module, "SCORE_INVARIANT", ()))
+  score = score_keys(config)
   # A score setting an older run did not record had the value of that time (LEGACY_SCORE, else today's).
   legacy = dict(getattr(module, "SCORE_DEFAULTS", {}), **getattr(module, "LEGACY_SCORE", {}))
   e = dict({k: legacy[k] for k in score}, **config["eval"])

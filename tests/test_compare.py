@@ -90,6 +90,13 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   capsys.readouterr()
   compare.main(again + ["--finished_only"])
   assert "skipped" not in capsys.readouterr().err
+  # A run from before a setting was recorded had that time's value: the paper's error, the (smoke) default subset.
+  saved = json.load(open(f"{cell}/config.json"))
+  del saved["eval"]["error"], saved["eval"]["iterative_windows"]
+  json.dump(saved, open(f"{cell}/config.json", "w"))
+  compare.main(again + ["--finished_only"])
+  assert "other eval settings (eval.error: norm -> squared; eval.iterative_windows: 100 -> 16)" in \
+      capsys.readouterr().err
 
 
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",

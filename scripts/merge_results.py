@@ -1,0 +1,64 @@
+"""One comparison table from several `python -m anofjax.compare` runs' results.json files.
+
+python scripts/merge_results.py --out results results/results.json runs/sim-v2-anofdiff/results.json \
+    [--columns F1_c,F1_best,AUROC]
+
+Each file's rows carry their entry (the comparison's method key), task and seed; a later file's rows replace an earlier
+file's rows of the same entry and task (e.g. a method re-run or re-scored after a change), the others
+are kept. Writes comparison.md, comparison.csv and results.json to --out, as compare does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+from anofjax import compare, methods
+
+
+def _entry(row: dict) -> str:
+  """A row's entry; files written before rows recorded it name it by the method's row label."""
+  if "entry" in row:
+    return row["entry"]
+  by_name = {"AnoF-Diff": "anofdiff", "Diffusion ablation": "ablation",
+             **{methods.module(m).NAME: m for m in ("iforest",) + compare.PAPER_BASELINES}}
+  return by_name[row["method"]]
+
+
+def _read(path: str) -> list[dict]:
+  """A file's rows with their entries. In files written before AnoF-Diff had a "paper" scorer its
+  "parallel" rows are the paper's score (the default then), and are named so."""
+  rows = [dict(r, entry=_entry(r)) for r in json.load(open(path))]
+  has_paper = {(r["entry"], r["task"]) for r in rows if r["scorer"] == "paper"}
+  return [dict(r, scorer="paper") if r["entry"] in ("anofdiff", "ablation") and r["scorer"] == "parallel"
+          and (r["entry"], r["task"]) not in has_paper else r for r in rows]
+
+
+def merge(paths: list[str]) -> list[dict]:
+  rows: list[dict] = []
+  for path in paths:
+    new = _read(path)
+    replaced = {(r["entry"], r["task"]) for r in new}
+    rows = [r for r in rows if (r["entry"], r["task"]) not in replaced] + new
+  return rows
+
+
+def main(argv=None) -> None:
+  ap = argparse.ArgumentParser()
+  ap.add_argument("files", nargs="+", help="results.json files, earliest first")
+  ap.add_argument("--out", required=True)
+  ap.add_argument("--columns", default=",".join(compare.METRICS))
+  args = ap.parse_args(argv)
+  rows = merge(args.files)
+  order = {m: i for i, m in enumerate(compare.METHODS)}
+  rows.sort(key=lambda r: order[r["entry"]])  # the table's rows in the comparison's order
+  tasks = list(dict.fromkeys(t for t in compare.TASKS + compare.REAL_TASKS if any(r["task"] == t for r in rows)))
+  os.makedirs(args.out, exist_ok=True)
+  with open(os.path.join(args.out, "results.json"), "w") as f:
+    json.dump(rows, f, indent=1)
+  print(compare.write_tables(compare.aggregate(rows), tasks, args.out, args.columns.split(",")))
+
+
+if __name__ == "__main__":
+  main()
