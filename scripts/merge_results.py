@@ -3,9 +3,9 @@
 python scripts/merge_results.py --out results results/results.json runs/sim-v2-anofdiff/results.json \
     [--columns F1_c,F1_best,AUROC]
 
-Each file's rows carry their entry (the comparison's method key), task and seed; a later file's rows replace an earlier
-file's rows of the same entry and task (e.g. a method re-run or re-scored after a change), the others
-are kept. Writes comparison.md, comparison.csv and results.json to --out, as compare does.
+Each file's rows carry their entry (the comparison's method key), task and seed; a later file's rows
+replace an earlier file's rows of the same entry and task (e.g. a method re-run or re-scored after a
+change), the others are kept. Writes comparison.md, comparison.csv and results.json to --out, as compare does.
 """
 
 from __future__ import annotations
