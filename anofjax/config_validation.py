@@ -9,6 +9,8 @@ import math
 
 import ml_collections
 
+from anofjax import scoring
+
 
 class ConfigError(ValueError):
   """A config value is out of its allowed range; the message names the key and the range."""
@@ -93,8 +95,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
   if start is not None and num_steps is not None:
     _number("eval.iterative_start", start, lo=1, hi=num_steps, integer=True)
   dtype = _get(config, "eval.score_dtype")
-  if dtype is not None and dtype not in ("float32", "bfloat16"):
+  if dtype is not None and dtype not in scoring.DTYPES:
     raise ConfigError(f"config.eval.score_dtype = {dtype!r}: must be 'float32' or 'bfloat16'")
   error = _get(config, "eval.error")
-  if error is not None and error not in ("norm", "squared"):
+  if error is not None and error not in scoring.ERRORS:
     raise ConfigError(f"config.eval.error = {error!r}: must be 'squared' or 'norm' (the paper's)")
