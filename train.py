@@ -31,9 +31,11 @@ def main(argv):
 
 
 def default_workdir(config) -> str:
-  """runs/<task> for AnoF-Diff, runs/<task>-ablation for its ablation, runs/<task>-<method> otherwise."""
+  """runs/<task> for AnoF-Diff, runs/<task>-ablation (-ablation_nocond) for its ablation (without c),
+  runs/<task>-<method> otherwise."""
   m = config.model
-  suffix = ("-ablation" if m.diffuse == "all" else "") if m.method == "anofdiff" else f"-{m.method}"
+  ablations = {"force": "", "joint": "-ablation", "all": "-ablation_nocond"}
+  suffix = ablations.get(m.diffuse, f"-{m.diffuse}") if m.method == "anofdiff" else f"-{m.method}"
   return f"runs/{config.data.task}{suffix}"
 
 

@@ -117,6 +117,8 @@ def resume(workdir: str, save_every: int, state, config: dict):
 # count; logging and checkpoint intervals do not touch the parameters), so a workdir may be resumed
 # with another value.
 NOT_DEFINING = ("data.workers", "train.log_every", "train.save_every")
+# Defining settings added later, with the value every config saved before them had.
+LEGACY_DEFINING = {"data.sim_version": 1, "data.sim_noise": 1.0}
 
 
 def check_same_config(saved: dict, current: dict, workdir: str) -> None:
@@ -128,7 +130,10 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
       return
     if isinstance(a, dict) and isinstance(b, dict):
       for k in sorted(set(a) | set(b)):
-        walk(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{path}.{k}" if path else k)
+        key = f"{path}.{k}" if path else k
+        if k in b and k not in a and key in LEGACY_DEFINING:
+          a = dict(a, **{k: LEGACY_DEFINING[key]})
+        walk(a.get(k, "<missing>"), b.get(k, "<missing>"), key)
     elif json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
       diffs.append(f"{path}: checkpoint has {a!r}, config has {b!r}")
 

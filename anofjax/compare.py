@@ -29,6 +29,7 @@ from ml_collections import config_flags
 
 from anofjax import cli, evaluation
 from anofjax.data import real
+from anofjax.methods import anofdiff
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,7 @@ ENTRIES = {
     **{f"{d.lower()}_{f}": Entry("method=peer", {"detector": d, "features": f})
        for d in ("ECOD", "COPOD", "HBOS", "KNN", "PCA") for f in ("stats", "flat")},
     "ablation": Entry("method=anofdiff,ablation", all_scorers=True),
+    "ablation_nocond": Entry("method=anofdiff,ablation_nocond", all_scorers=True),
     "anofdiff": Entry("method=anofdiff", all_scorers=True),
 }
 METHODS = tuple(ENTRIES)
@@ -125,7 +127,7 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
                                  train_lib.defining_config(config), wd)
     stale = _stale(saved, json.loads(config.to_json()), json.loads(get_config(method, task, variant).to_json()))
     if not stale:
-      return json.load(open(path))["rows"]
+      return _named(json.load(open(path))["rows"], saved)
     # Scored with other eval settings (e.g. another K): its fitted detector is scored again.
     if finished_only:
       print(f"{wd}: skipped, scored with other eval settings ({stale}); run without --finished_only to "
@@ -135,6 +137,14 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   elif finished_only:
     return []
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
+
+
+def _named(rows: list[dict], saved: dict) -> list[dict]:
+  """A finished run's rows under its model's current name: an AnoF-Diff run's name follows from its
+  model.diffuse, and runs of diffuse="all" scored before "joint" existed say "Diffusion ablation"."""
+  if saved["model"]["method"] != "anofdiff":
+    return rows
+  return [dict(r, method=anofdiff.NAMES[saved["model"]["diffuse"]]) for r in rows]
 
 
 def _stale(saved: dict, current: dict, default: dict) -> str:

@@ -9,7 +9,7 @@ import math
 
 import ml_collections
 
-from anofjax import scoring
+from anofjax import diffusion, scoring, sim
 
 
 class ConfigError(ValueError):
@@ -61,6 +61,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
   checks = {
       "data.anomalous_fraction": dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True),
       "data.rate_hz": dict(lo=0.0, lo_open=True),
+      "data.sim_noise": dict(lo=0.0, lo_open=True),
       "train.learning_rate": dict(lo=0.0, lo_open=True),
       "train.weight_decay": dict(lo=0.0),
       "train.grad_clip": dict(lo=0.0, lo_open=True),
@@ -73,6 +74,14 @@ def validate(config: ml_collections.ConfigDict) -> None:
     v = _get(config, key)
     if v is not None:
       _number(key, v, **rng)
+  version = _get(config, "data.sim_version")
+  if version is not None and (isinstance(version, bool) or version not in sim.VERSIONS):
+    raise ConfigError(f"config.data.sim_version = {version!r}: the simulation has versions "
+                      f"{', '.join(map(str, sim.VERSIONS))} (the latest: {sim.LATEST}); see docs/data.md")
+  noise = _get(config, "data.sim_noise")
+  if noise is not None and noise != 1.0 and version is not None and version < 2:
+    raise ConfigError(f"config.data.sim_noise = {noise!r}: only data.sim_version=2 scales its sensor noise; "
+                      "set --config.data.sim_version=2")
   episodes = _get(config, "data.episodes")
   if episodes is not None and _get(config, "data.source") == "sim":
     for split in ("train", "calibration", "test"):
@@ -100,3 +109,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
   error = _get(config, "eval.error")
   if error is not None and error not in scoring.ERRORS:
     raise ConfigError(f"config.eval.error = {error!r}: must be 'squared' or 'norm' (the paper's)")
+  diffuse = _get(config, "model.diffuse")
+  if diffuse is not None and _get(config, "model.method") == "anofdiff" and diffuse not in diffusion.DIFFUSE:
+    raise ConfigError(f"config.model.diffuse = {diffuse!r}: must be one of {diffusion.DIFFUSE} ('force': "
+                      "AnoF-Diff; 'joint': the paper's ablation, :ablation; 'all': :ablation_nocond)")

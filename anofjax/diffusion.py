@@ -15,16 +15,21 @@ import jax.numpy as jnp
 from anofjax import schedule as schedule_lib
 from anofjax import unet as unet_lib
 
-DIFFUSE = ("force", "all")
+# "all" keeps its meaning so that checkpoints naming it restore unchanged; the paper's ablation is "joint".
+DIFFUSE = ("force", "joint", "all")
 
 
 @dataclasses.dataclass(frozen=True)
 class Spec:
   """What a trained model is: sizes, channel roles and the diffusion process.
 
-  diffuse: "force" (AnoF-Diff: noise and denoise the force channels, condition on state and cond,
-    learning p(f | x, c)) or "all" (the paper's ablation: diffuse force and state together, no
-    conditioning at all).
+  diffuse: which channels are noised and denoised, [N, L, diffused_dim], and which condition the U-Net.
+    "force": AnoF-Diff, p(f | x, c): force [Df] diffused; state [L, Ds] as context, cond [Dc] as
+      global conditioning.
+    "joint": the paper's ablation, p(f, x, c): force, state and cond tiled over the L steps diffused
+      together [Df + Ds + Dc]; no context, no global conditioning.
+    "all": the ablation without c, p(f, x): force and state diffused [Df + Ds]; cond is dropped.
+  Every scorer takes its error over all diffused channels.
   """
 
   length: int
@@ -45,7 +50,8 @@ class Spec:
 
   @property
   def diffused_dim(self) -> int:
-    return self.force_dim + (self.state_dim if self.diffuse == "all" else 0)
+    extra = {"force": 0, "joint": self.state_dim + self.cond_dim, "all": self.state_dim}[self.diffuse]
+    return self.force_dim + extra
 
   @property
   def context_dim(self) -> int:
@@ -82,12 +88,19 @@ def init_params(spec: Spec, key: jax.Array) -> dict:
 
 
 def roles(spec: Spec, batch: dict):
-  """Scaled windows -> (x0 [N, L, Dx] diffused, context [N, L, Dctx], global cond [N, Dg])."""
+  """Scaled windows -> (x0 [N, L, Dx] diffused, context [N, L, Dctx], global cond [N, Dg]).
+
+  Dx = spec.diffused_dim, channels in the order force, state, cond ("joint": cond [N, Dc] repeated
+  over the L steps, so the network denoises it like any channel).
+  """
   f, s, c = batch["force"], batch["state"], batch["cond"]
   n, length = f.shape[0], f.shape[1]
   if spec.diffuse == "force":
     return f, s, c
-  return jnp.concatenate([f, s], axis=-1), jnp.zeros((n, length, 0), f.dtype), jnp.zeros((n, 0), f.dtype)
+  parts = [f, s]
+  if spec.diffuse == "joint":
+    parts.append(jnp.broadcast_to(c[:, None, :], (n, length, c.shape[-1])).astype(f.dtype))
+  return jnp.concatenate(parts, axis=-1), jnp.zeros((n, length, 0), f.dtype), jnp.zeros((n, 0), f.dtype)
 
 
 def predict_eps(spec: Spec, net_params, x_t, context, t, cond):

@@ -115,7 +115,7 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
                     target: str = "posterior_mean", chunk: int = DEFAULT_CHUNK, dtype: str = "float32",
                     error: str = DEFAULT_ERROR):
   """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 ("norm") or of its square ("squared") for
-  scaled windows: [N].
+  scaled windows: [N]. f: every diffused channel, diffusion.roles' x0 (the force alone for AnoF-Diff).
 
   chunk: run the network on at most this many windows (x K) at a time, in a loop inside the jitted
     function over equal chunks (0: all N at once). The noise is drawn for all N first, so scores do
@@ -162,7 +162,8 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
 
 def iterative_scores(spec: diffusion.Spec, net_params, batch: dict, key, start: int | None = None,
                      clip: float = 1.0):
-  """||f_0 - f̂_0||_2 after the full reverse chain from step `start` (default T), scaled windows: [N]."""
+  """||f_0 - f̂_0||_2 over every diffused channel after the full reverse chain from step `start`
+  (default T), scaled windows: [N]."""
   x0, ctx, c = diffusion.roles(spec, batch)
   start = spec.num_steps if start is None else int(start)
   x_hat = diffusion.iterative_reconstruction(spec, net_params, spec.schedule(), x0, ctx, c, start, key, clip)

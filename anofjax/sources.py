@@ -17,7 +17,8 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   """{split: Episodes} for the configured source."""
   if dc.source == "sim":
     sizes = {s: tuple(dc.episodes[s]) for s in sim_dataset.SPLITS}
-    return sim_dataset.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress)
+    return sim_dataset.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress,
+                            version=sim_version(dc), noise=float(dc.get("sim_noise", 1.0)))
   if dc.source in real.DATASETS:
     return real.load(dc.source)
   if dc.source == "csv":
@@ -28,6 +29,11 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   raise ValueError(f"unknown data.source {dc.source!r}; use 'sim', 'csv' or one of {real.DATASETS}")
 
 
+def sim_version(dc: ml_collections.ConfigDict) -> int:
+  """The simulation version of a data config; configs written before it was a setting had version 1."""
+  return int(dc.get("sim_version", 1))
+
+
 def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   """{"train", "calibration", "test": Windows, "test_kind": [N] str}: the paper's split.
 
@@ -35,8 +41,11 @@ def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   and the entries of a CSV split folder that were ignored.
   """
   eps = load_episodes(dc, progress)
+  # Kinds differ in how many windows they label (an obstruction lasts, a push passes): a file that says
+  # which share of anomalous test windows each kind takes (simulation version 2) is sampled so.
   out = windows.paper_splits(eps["train"], eps["calibration"], eps["test"], dc.window, dc.stride,
-                             dc.n_train, dc.n_calibration, dc.n_test, dc.anomalous_fraction, dc.seed)
+                             dc.n_train, dc.n_calibration, dc.n_test, dc.anomalous_fraction, dc.seed,
+                             kind_shares=eps["test"].meta.get("kind_shares"))
   if progress:
     for split in ("train", "calibration", "test"):
       ep = eps[split]

@@ -1,4 +1,4 @@
-"""AnoF-Diff on any task: python train.py --config configs/anofdiff.py:task=TASK[,smoke|ablation|paper|online]
+"""AnoF-Diff on any task: python train.py --config configs/anofdiff.py:task=TASK[,smoke|ablation|ablation_nocond|paper|online]
 
 configs/<task>.py is the same with the task fixed (grammar in configs/base.py).
 """

@@ -3,7 +3,10 @@
   task=NAME    placement, prying, socket, nut (simulated), uci_robot, ipa_unscrewing (real), csv (yours)
   method=NAME  anofdiff (AnoF-Diff, the default) or a baseline: a key of anofjax.methods.MODULES
   smoke        tiny data and network: train + evaluate in well under a minute on a CPU (tests)
-  ablation     AnoF-Diff only: the paper's diffusion ablation, diffuse every channel, no conditioning
+  ablation     AnoF-Diff only: the paper's diffusion ablation, model.diffuse="joint": force, state and the
+               condition (tiled over the window) diffused together, no conditioning
+  ablation_nocond  AnoF-Diff only: the ablation without the condition, model.diffuse="all": force and
+               state diffused together, c dropped, no conditioning
   paper        AnoF-Diff only: paper-scale data and network, for a GPU
   online       AnoF-Diff only: the streaming detector's network, small enough for p99 <= 5 ms per sample
                on a 2-core CPU (bench/latency.py), everything else as the default
@@ -15,11 +18,12 @@ is configs/socket.py:method=conv_ae,smoke.
 
 import ml_collections
 
-from anofjax import methods
+from anofjax import methods, sim
 from anofjax.methods import anofdiff
 
 # Each variant and the methods it applies to (None: every method).
-VARIANTS = {"smoke": None, "ablation": ("anofdiff",), "paper": ("anofdiff",), "online": ("anofdiff",)}
+VARIANTS = {"smoke": None, "ablation": ("anofdiff",), "ablation_nocond": ("anofdiff",), "paper": ("anofdiff",),
+            "online": ("anofdiff",)}
 
 
 # The real datasets shipped in anofjax/datasets (anofjax/data/real.py): window length and how many
@@ -35,6 +39,9 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   c.data = d = ml_collections.ConfigDict()
   d.source = task if task in REAL else "sim"  # simulated tasks are generated on first use and cached
   d.task = task
+  if d.source == "sim":
+    d.sim_version = sim.DEFAULT  # 2: realistic pushes, sensors and anomaly kinds; 1: the first simulation (docs/data.md)
+    d.sim_noise = 1.0  # version 2: a factor on the wrist sensor's noise (robustness studies)
   d.seed = 0
   d.window = 64  # L, steps (0.64 s at 100 Hz)
   d.stride = 1
@@ -60,7 +67,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   # AnoF-Diff's defaults live in anofjax/methods/anofdiff.py (DEFAULTS, SCORE_DEFAULTS): one source.
   hp, score = anofdiff.DEFAULTS, anofdiff.SCORE_DEFAULTS
   m.method = "anofdiff"  # a key of anofjax.methods.MODULES
-  m.diffuse = hp["diffuse"]  # "force": AnoF-Diff, p(f | x, c); "all": ablation
+  m.diffuse = hp["diffuse"]  # "force": AnoF-Diff, p(f | x, c); "joint", "all": ablations (diffusion.Spec)
   m.down_dims = tuple(hp["down_dims"])
   m.kernel_size = hp["kernel_size"]
   m.groups = hp["groups"]
@@ -158,6 +165,8 @@ def _apply_variant(c: ml_collections.ConfigDict, v: str) -> None:
     c.train.steps, c.train.warmup_steps, c.train.save_every, c.train.log_every = 300, 30, 100, 50
     c.eval.iterative_windows = 100
   elif v == "ablation":
+    c.model.diffuse = "joint"
+  elif v == "ablation_nocond":
     c.model.diffuse = "all"
   elif v == "paper":
     c.model.down_dims = (256, 512, 1024)

@@ -1,4 +1,4 @@
-"""AnoF-Diff on the real ipa_unscrewing recordings (anofjax/data/real.py): python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|method=NAME]
+"""AnoF-Diff on the real ipa_unscrewing recordings (anofjax/data/real.py): python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|ablation_nocond|method=NAME]
 
 Grammar in configs/base.py; configs/ipa_unscrewing.py:ITEMS is configs/anofdiff.py:task=ipa_unscrewing,ITEMS.
 """

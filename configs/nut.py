@@ -1,4 +1,4 @@
-"""AnoF-Diff on the simulated nut task: python train.py --config configs/nut.py[:smoke|ablation|paper|online|method=NAME]
+"""AnoF-Diff on the simulated nut task: python train.py --config configs/nut.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME]
 
 Grammar in configs/base.py; configs/nut.py:ITEMS is configs/anofdiff.py:task=nut,ITEMS.
 """

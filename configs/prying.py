@@ -1,4 +1,4 @@
-"""AnoF-Diff on the simulated prying task: python train.py --config configs/prying.py[:smoke|ablation|paper|online|method=NAME]
+"""AnoF-Diff on the simulated prying task: python train.py --config configs/prying.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME]
 
 Grammar in configs/base.py; configs/prying.py:ITEMS is configs/anofdiff.py:task=prying,ITEMS.
 """

@@ -1,4 +1,4 @@
-"""AnoF-Diff on the simulated socket task: python train.py --config configs/socket.py[:smoke|ablation|paper|online|method=NAME]
+"""AnoF-Diff on the simulated socket task: python train.py --config configs/socket.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME]
 
 Grammar in configs/base.py; configs/socket.py:ITEMS is configs/anofdiff.py:task=socket,ITEMS.
 """

@@ -1,6 +1,7 @@
 """Figure of one simulated task: wrist F/T of a normal episode next to each kind of anomalous one.
 
-python scripts/plot_sim.py --task socket --out docs/sim-socket.png
+python scripts/plot_sim.py --task socket --out docs/sim-socket.png             (version 1)
+python scripts/plot_sim.py --task socket --sim_version 2 --out docs/sim2-socket.png
 """
 
 from __future__ import annotations
@@ -15,21 +16,26 @@ import numpy as np  # noqa: E402
 
 from anofjax.sim import generate, runner, tasks  # noqa: E402
 
-KINDS = ("normal", "push", "push_state", "obstruction")
+KINDS = {1: ("normal", "push", "push_state", "obstruction"), 2: ("normal", "push", "push_state", "obstruction", "missing")}
 
 
 def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("--task", required=True, choices=sorted(tasks.TASKS))
   ap.add_argument("--seed", type=int, default=0)
+  ap.add_argument("--sim_version", type=int, default=generate.DEFAULT, choices=generate.VERSIONS)
   ap.add_argument("--out", required=True)
   args = ap.parse_args(argv)
-  fig, axes = plt.subplots(2, len(KINDS), figsize=(4 * len(KINDS), 5), sharex="col")
-  for j, kind in enumerate(KINDS):
-    # A push of a few newtons is invisible in a small plot: show a clear one of each kind.
+  kinds = KINDS[args.sim_version]
+  fig, axes = plt.subplots(2, len(kinds), figsize=(4 * len(kinds), 5), sharex="col")
+  for j, kind in enumerate(kinds):
+    # Version 1: a push of a few newtons is invisible in a small plot: show a clear one of each kind.
+    # Version 2 shows a typical one (a push of the task's median magnitude or more).
+    lo, hi = tasks.get(args.task).push_range
+    big = 15 if args.sim_version == 1 else np.sqrt(lo * hi)
     for index in range(40):
-      rec = generate.simulate_one(args.task, kind, args.seed, index)
-      if kind in ("normal", "obstruction", "push_state") or rec["magnitude"] > 15:
+      rec = generate.simulate_one(args.task, kind, args.seed, index, args.sim_version)
+      if kind != "push" or rec["magnitude"] > big:
         break
     t = np.arange(len(rec["label"])) / runner.RATE_HZ
     for row, (sl, unit) in enumerate(((slice(0, 3), "N"), (slice(3, 6), "Nm"))):
@@ -47,7 +53,8 @@ def main(argv=None) -> None:
       if j == 0:
         ax.legend(fontsize=7, loc="upper left")
     axes[1, j].set_xlabel("time (s)")
-  fig.suptitle(f"simulated {args.task}: wrist force-torque (tared), anomalous interval shaded")
+  fig.suptitle(f"simulated {args.task} (version {args.sim_version}): wrist force-torque (tared), anomalous "
+               "interval shaded")
   fig.tight_layout()
   fig.savefig(args.out, dpi=90)
   print(f"wrote {args.out}")

@@ -60,6 +60,7 @@ def _copy(src, dst) -> str:
     ("train.learning_rate", -1e-3, "config.train.learning_rate = -0.001: must be > 0"),
     ("eval.timesteps", (0, 10), "config.eval.timesteps = (0, 10): must be a non-empty tuple of integers in 1..100"),
     ("eval.error", "mse", "config.eval.error = 'mse': must be 'squared' or 'norm' (the paper's)"),
+    ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'joint', 'all')"),
 ])
 def test_a_config_value_out_of_range_is_refused_before_any_work(tmp_path, key, value, says):
   """train.steps=0 used to exit 0 with an eval.json of an untrained network, batch_size=0 to fail with

@@ -67,7 +67,8 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
                 "--variant=smoke", "--finished_only", "--noprogress"] + sets)
   assert not os.path.exists(f"{wd}/anofdiff/placement/seed2")
   assert "| AnoF-Diff (parallel) |" in open(f"{again}/comparison.md").read()
-  assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv"))} == {"2"}
+  # (event_delay is undefined for a seed that detects no event: its count may be lower)
+  assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv")) if r["metric"] != "event_delay"} == {"2"}
 
   # Other score settings: a finished cell is not tabulated as if it had them, and it is scored again
   # from its checkpoint, without training again.
@@ -97,6 +98,35 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   compare.main(again + ["--finished_only"])
   assert "other eval settings (eval.error: norm -> squared; eval.iterative_windows: 100 -> 16)" in \
       capsys.readouterr().err
+
+
+def test_the_two_ablations_are_entries_named_by_what_they_diffuse(tmp_path):
+  """"ablation" is the paper's ("joint"), "ablation_nocond" the one without c ("all"), just after it. A finished
+  "all" run whose eval.json says "Diffusion ablation" (its name before "joint") is tabulated under its name
+  now; in the "ablation" cell it is another config, refused."""
+  from anofjax import checkpoint
+
+  keys = list(compare.ENTRIES)
+  assert keys[keys.index("ablation") + 1] == "ablation_nocond"
+  assert compare.get_config("ablation", "socket").model.diffuse == "joint"
+  assert compare.get_config("ablation_nocond", "socket").model.diffuse == "all"
+  dims = {"force": 6, "state": 9, "cond": 9}
+  names = {d: anofdiff.build(dict(anofdiff.DEFAULTS, diffuse=d), dims, 32, anofdiff.SCORE_DEFAULTS).name
+           for d in ("force", "joint", "all")}
+  assert names == {"force": "AnoF-Diff", "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
+  saved = json.loads(compare.get_config("ablation_nocond", "socket", "smoke").to_json())
+  for entry in ("ablation_nocond", "ablation"):
+    cell = tmp_path / entry / "socket" / "seed0"
+    cell.mkdir(parents=True)
+    json.dump(saved, open(cell / "config.json", "w"))
+    json.dump({"rows": [dict(task="socket", method="Diffusion ablation", scorer="parallel", AUROC=0.9)]},
+              open(cell / "eval.json", "w"))
+  rows = compare.run_one("ablation_nocond", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
+  assert [r["method"] for r in rows] == ["Diffusion ablation (no c)"]
+  agg = compare.aggregate([dict(r, seed=0, entry="ablation_nocond", default=True) for r in rows])
+  assert list(agg) == ["Diffusion ablation (no c) (parallel)"]
+  with pytest.raises(checkpoint.ConfigMismatchError, match="model.diffuse: checkpoint has 'all', config has 'joint'"):
+    compare.run_one("ablation", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
 
 
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",

@@ -50,7 +50,10 @@ def test_every_method_config_takes_its_modules_defaults_and_smoke_overrides(key)
 
 def test_variants_compose_and_the_ablation_diffuses_every_channel():
   c = socket_config.get_config("smoke,ablation")
-  assert c.model.diffuse == "all" and c.train.steps == 300
+  assert c.model.diffuse == "joint" and c.train.steps == 300  # the paper's: force, state and c diffused
+  assert _load("configs/socket.py:ablation").model.diffuse == "joint"
+  assert _load("configs/socket.py:ablation_nocond").model.diffuse == "all"  # force and state, c dropped
+  assert socket_config.get_config().model.diffuse == "force"
   assert socket_config.get_config("online").model.down_dims == (16, 32)
   assert socket_config.get_config("paper").model.down_dims == (256, 512, 1024)
 
@@ -61,6 +64,7 @@ def test_variants_compose_and_the_ablation_diffuses_every_channel():
     (socket_config.get_config, "task=nut", "this config file fixes task=socket, got task=nut; use configs/nut.py"),
     (conv_ae_config.get_config, "task=socket,method=vae", "fixes method=conv_ae, got method=vae; use configs/vae.py"),
     (socket_config.get_config, "method=conv_ae,ablation", "variant 'ablation' applies to anofdiff only, not conv_ae"),
+    (socket_config.get_config, "method=vae,ablation_nocond", "variant 'ablation_nocond' applies to anofdiff only, not vae"),
     (iforest_config.get_config, "task=socket,online", "variant 'online' applies to anofdiff only, not iforest"),
     (anofdiff_config.get_config, "task=moon", "unknown task 'moon'"),
     (socket_config.get_config, "method=knn", "unknown method 'knn'"),

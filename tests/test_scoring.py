@@ -22,7 +22,7 @@ def _setup(diffuse="force", L=16, n=5):
   return spec, {"net": net, "scaler": scaler}, w
 
 
-@pytest.mark.parametrize("diffuse", ["force", "all"])
+@pytest.mark.parametrize("diffuse", ["force", "joint", "all"])
 def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
   spec, params, w = _setup(diffuse)
   ts = (1, 10, 50)
@@ -50,6 +50,48 @@ def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
       want["squared"][i] += np.sum((prev - d1) ** 2) / len(ts)
   for e in scoring.ERRORS:
     np.testing.assert_allclose(got[e], want[e], rtol=4e-3)
+
+
+def test_channel_roles_of_each_diffuse_value():
+  """"joint" diffuses force, state and cond repeated over L [N, L, 6 + 9 + 3] and conditions on nothing;
+  "all" is force and state only; "force" diffuses the force and conditions on the rest."""
+  spec, params, w = _setup("joint")
+  scaled = scaling.apply_windows(params["scaler"], w)
+  x0, ctx, c = (np.asarray(a) for a in diffusion.roles(spec, scaled))
+  assert (spec.diffused_dim, spec.context_dim, spec.global_cond_dim) == (18, 0, 0)
+  assert x0.shape == (5, 16, 18) and ctx.shape == (5, 16, 0) and c.shape == (5, 0)
+  np.testing.assert_array_equal(x0[..., :6], scaled["force"])
+  np.testing.assert_array_equal(x0[..., 6:15], scaled["state"])
+  np.testing.assert_array_equal(x0[..., 15:], np.repeat(np.asarray(scaled["cond"])[:, None], 16, axis=1))
+  assert float(np.abs(np.diff(x0[..., 15:], axis=1)).max()) == 0.0 and np.abs(x0[..., 15:]).max() > 0.1
+  shapes = {}
+  for d in diffusion.DIFFUSE:
+    sp = diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, diffuse=d)
+    shapes[d] = tuple(a.shape for a in diffusion.roles(sp, scaled))
+    assert shapes[d][0][-1] == sp.diffused_dim and shapes[d][1][-1] == sp.context_dim
+    assert shapes[d][2][-1] == sp.global_cond_dim
+  assert shapes == {"force": ((5, 16, 6), (5, 16, 9), (5, 3)), "joint": ((5, 16, 18), (5, 16, 0), (5, 0)),
+                    "all": ((5, 16, 15), (5, 16, 0), (5, 0))}
+
+
+def test_an_unknown_diffuse_value_is_refused():
+  with pytest.raises(ValueError, match=r"model.diffuse must be one of \('force', 'joint', 'all'\), got 'both'"):
+    diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, diffuse="both")
+
+
+@pytest.mark.parametrize("diffuse, sees_cond", [("force", True), ("joint", True), ("all", False)])
+def test_the_score_depends_on_the_condition_unless_it_is_dropped(diffuse, sees_cond):
+  """"all" drops c (its scores ignore it); "joint" denoises it as channels, "force" conditions on it."""
+  spec, params, w = _setup(diffuse)
+  fn = jax.jit(scoring.make_parallel_score_fn(spec, (1, 20)))
+  key = jax.random.PRNGKey(4)
+  a = np.asarray(fn(params, w, key))
+  b = np.asarray(fn(params, dict(w, cond=-w["cond"]), key))
+  assert a.shape == (5,) and np.isfinite(a).all()
+  if sees_cond:
+    assert np.abs(a - b).max() > 1e-4 * np.abs(a).max()
+  else:
+    np.testing.assert_array_equal(a, b)
 
 
 def test_score_is_deterministic_under_a_key_and_varies_with_it():
@@ -100,9 +142,9 @@ def test_a_windows_score_does_not_depend_on_the_windows_after_it():
     b(params, {k: np.concatenate([v, v]) for k, v in w.items()}, key)
 
 
-@pytest.mark.parametrize("chunk,diffuse", [(3, "force"), (2, "all")])  # 7 windows: padded last chunks
+@pytest.mark.parametrize("chunk,diffuse", [(3, "force"), (2, "all"), (3, "joint")])  # 7 windows: padded last chunks
 def test_chunked_network_calls_give_the_scores_of_one_call(chunk, diffuse):
-  spec, params, w = _setup(diffuse, n=7)  # "all": no context, no condition ([N, L, 0], [N, 0])
+  spec, params, w = _setup(diffuse, n=7)  # "all", "joint": no context, no condition ([N, L, 0], [N, 0])
   key = jax.random.PRNGKey(2)
   one = jax.jit(scoring.make_parallel_score_fn(spec, chunk=0))(params, w, key)
   got = jax.jit(scoring.make_parallel_score_fn(spec, chunk=chunk))(params, w, key)

@@ -23,18 +23,18 @@ def test_same_arguments_give_identical_bytes_with_1_or_2_workers(tmp_path, capsy
   assert ep.episode_kind[:2].tolist() == ["normal", "normal"]
   assert ep.label[: ep.episode_ends[1]].sum() == 0
   assert all(ep.label[s:e].sum() > 0 for s, e in zip(ep.episode_starts[2:], ep.episode_ends[2:]))
-  assert ep.meta["generator_version"] == generate.GENERATOR_VERSION and ep.meta["seed"] == 3
+  assert ep.meta["generator_version"] == generate.DEFAULT and ep.meta["seed"] == 3
 
 
 def test_a_diverged_episode_is_redrawn(monkeypatch):
   real = runner.run_episode
   calls = []
 
-  def flaky(task, params, anomaly, rng):
+  def flaky(*args):
     calls.append(1)
     if len(calls) == 1:
       raise runner.Diverged("boom")
-    return real(task, params, anomaly, rng)
+    return real(*args)
 
   monkeypatch.setattr(runner, "run_episode", flaky)
   rec = generate.simulate_one("placement", "normal", seed=0, index=0)

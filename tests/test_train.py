@@ -14,8 +14,8 @@ from anofjax.methods import anofdiff
 from configs import socket as socket_config
 
 
-def _toy_splits(n=64, L=16):
-  """Force follows the state (a contact-like relation); anomalies break it."""
+def _toy_splits(n=64, L=16, dc=0):
+  """Force follows the state (a contact-like relation); anomalies break it. dc: condition channels."""
   rng = np.random.default_rng(0)
 
   def make(m, anomalous):
@@ -25,8 +25,9 @@ def _toy_splits(n=64, L=16):
     if anomalous:
       force[m // 2:, 2:14] += 3.0  # a large bump in force that the state does not explain
       label[m // 2:] = 1
-    return windows.Windows(force.astype(np.float32), state, np.zeros((m, 0), np.float32), label,
-                           np.zeros(m, np.int64), np.zeros(m, np.int64))
+    cond = rng.uniform(-1, 1, (m, dc)).astype(np.float32) if dc else np.zeros((m, 0), np.float32)
+    return windows.Windows(force.astype(np.float32), state, cond, label, np.zeros(m, np.int64),
+                           np.zeros(m, np.int64))
 
   return {"train": make(n, False), "calibration": make(32, False), "test": make(32, True)}
 
@@ -65,6 +66,30 @@ def test_workdir_of_another_config_is_refused(tmp_path):
     train_lib.train(other, str(tmp_path), splits, progress=False)
 
 
+def test_a_tiny_joint_ablation_trains_restores_and_scores_every_channel(tmp_path):
+  """configs/socket.py:ablation is "joint": force, state and c diffused, [N, L, 4 + 3 + 2]. A few steps
+  train; the restored scorer gives finite [N] scores, those of the spec's own parallel scorer, and they
+  move with c (which "all" would drop)."""
+  from anofjax import inference
+
+  splits = _toy_splits(dc=2)
+  model, state, _ = train_lib.train(_tiny(socket_config.get_config("ablation")), str(tmp_path), splits,
+                                    progress=False)
+  assert model.name == "Diffusion ablation" and int(state.step) == 6
+  s = inference.load(str(tmp_path))
+  assert s.meta["recipe"]["hp"]["diffuse"] == "joint" and s.dims == {"force": 4, "state": 3, "cond": 2}
+  spec = anofdiff.make_spec(s.meta["recipe"]["hp"], s.dims, s.length)
+  assert (spec.diffused_dim, spec.context_dim, spec.global_cond_dim) == (9, 0, 0)
+  test = splits["test"]
+  w = {"force": test.force, "state": test.state, "cond": test.cond}
+  key = jax.random.PRNGKey(0)
+  got = np.asarray(jax.jit(s.fn)(s.params, w, key))
+  assert got.shape == (len(test.force),) and np.isfinite(got).all()
+  np.testing.assert_allclose(got, scoring.make_parallel_score_fn(spec)(s.params, w, key), rtol=1e-5)
+  moved = np.asarray(jax.jit(s.fn)(s.params, dict(w, cond=-w["cond"]), key))
+  assert np.abs(moved - got).max() > 1e-4 * np.abs(got).max()
+
+
 def test_unknown_config_keys_and_variants_are_errors():
   cfg = socket_config.get_config()
   with pytest.raises(AttributeError):
@@ -85,7 +110,7 @@ def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):
     assert 0.0 <= r["F1_c"] <= r["F1_best"] + 1e-9 <= 1.0 + 1e-9
   assert rows["parallel"]["n_test"] == cfg.data.n_test
   assert rows["iterative"]["n_test"] == cfg.eval.iterative_windows and rows["paper"]["n_test"] == cfg.data.n_test
-  assert set(rows["parallel"]["by_kind"]) <= {"push", "push_state", "obstruction"}
+  assert set(rows["parallel"]["by_kind"]) <= {"push", "push_state", "obstruction", "missing"}
 
 
 def test_tiny_model_separates_obvious_anomalies(tmp_path):

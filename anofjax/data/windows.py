@@ -110,7 +110,7 @@ def sample_normal(ep: Episodes, n: int, length: int, stride: int, rng: np.random
 
 
 def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, stride: int,
-                rng: np.random.Generator) -> Windows:
+                rng: np.random.Generator, kind_shares: dict | None = None) -> Windows:
   """n test windows: normal ones and anomalous ones (any step labelled) in the ratio (1 - f) : f;
   n <= 0: every window (the CSV and real-data protocol).
 
@@ -119,7 +119,9 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
   is not. Its windows that end before the episode's first labelled step (pre-onset) are normal
   operation; with every window they are normal test windows, since that is where a streaming detector
   raises false alarms. A sampled split takes its normal windows from normal episodes only, as the
-  paper's does."""
+  paper's does. With `kind_shares` ({episode kind: share}), a sampled split takes its anomalous windows
+  from each kind in those shares (renormalised over the kinds present), not in proportion to how many
+  steps each kind labels."""
   _check_length(ep, length, "test")
   e, s = window_index(ep, length, stride)
   lab = window_labels(ep, s, length)
@@ -134,8 +136,22 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
     raise EpisodeFormatError("test: no labelled anomaly in the test episodes")
   if len(normal_pool) == 0 and (n <= 0 or n - n_anom > 0):
     raise EpisodeFormatError("test: no normal episode in the test episodes")
-  pick = np.concatenate([normal_pool[_sample(rng, len(normal_pool), n - n_anom if n > 0 else 0)],
-                         anom_pool[_sample(rng, len(anom_pool), n_anom)]])
+  normal_pick = normal_pool[_sample(rng, len(normal_pool), n - n_anom if n > 0 else 0)]
+  if kind_shares and n > 0:
+    kind = ep.episode_kind[e[anom_pool]]
+    kinds = sorted(set(kind.tolist()))
+    missing = [k for k in kinds if k not in kind_shares]
+    if missing:
+      raise EpisodeFormatError(f"test: episode kinds {missing} have no share in the file's kind_shares "
+                               f"{kind_shares}")
+    w = np.array([kind_shares[k] for k in kinds], float)
+    counts = np.floor(n_anom * w / w.sum()).astype(int)
+    counts[np.argsort(-(n_anom * w / w.sum() - counts))[:n_anom - counts.sum()]] += 1
+    anom = np.concatenate([anom_pool[kind == k][_sample(rng, int((kind == k).sum()), int(m))]
+                           for k, m in zip(kinds, counts)])
+  else:
+    anom = anom_pool[_sample(rng, len(anom_pool), n_anom)]
+  pick = np.concatenate([normal_pick, anom])
   pick = np.sort(pick)
   w = gather(ep, e[pick], s[pick], length)
   return w
@@ -153,10 +169,11 @@ def first_labelled(ep: Episodes) -> np.ndarray:
 
 def paper_splits(train: Episodes, calibration: Episodes, test: Episodes, length: int, stride: int = 1,
                  n_train: int = 20000, n_calibration: int = 7000, n_test: int = 5000,
-                 anomalous_fraction: float = 0.6, seed: int = 0) -> dict[str, Windows]:
-  """The paper's three window sets, each drawn from its own episodes."""
+                 anomalous_fraction: float = 0.6, seed: int = 0,
+                 kind_shares: dict | None = None) -> dict[str, Windows]:
+  """The paper's three window sets, each drawn from its own episodes (kind_shares: sample_test's)."""
   rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5B17]))
   return dict(
       train=sample_normal(train, n_train, length, stride, rng, "train"),
       calibration=sample_normal(calibration, n_calibration, length, stride, rng, "calibration"),
-      test=sample_test(test, n_test, anomalous_fraction, length, stride, rng))
+      test=sample_test(test, n_test, anomalous_fraction, length, stride, rng, kind_shares))

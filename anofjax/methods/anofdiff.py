@@ -14,6 +14,8 @@ from anofjax import diffusion, scoring
 from anofjax.methods.base import Model
 
 NAME = "AnoF-Diff"
+# The model's name (eval.json's and the comparison's rows) for each model.diffuse (diffusion.Spec).
+NAMES = {"force": NAME, "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
                 num_steps=100, beta_schedule="cosine")
 SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
@@ -68,7 +70,7 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
                                      clip=score["iterative_clip"]),
       "paper": functools.partial(one_step, timesteps=scoring.PAPER_TIMESTEPS, error="norm"),
   }
-  return Model(name=NAME if spec.diffuse == "force" else "Diffusion ablation",
+  return Model(name=NAMES[spec.diffuse],
                recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
                          length=length),
                init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,

@@ -1,4 +1,4 @@
-"""python -m anofjax.sim --task TASK --normal N --anomalous M --seed S --out FILE.npz [--noprogress]"""
+"""python -m anofjax.sim --task TASK --normal N --anomalous M --seed S --out FILE.npz [--version V] [--noprogress]"""
 
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_integer("anomalous", 0, "number of anomalous episodes", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "random seed", flag_values=fv)
   flags.DEFINE_string("out", None, "output .npz file", required=True, flag_values=fv)
+  flags.DEFINE_enum("version", str(generate.DEFAULT), [str(v) for v in generate.VERSIONS],
+                    "version of the simulation (1: the first generator, kept for its results)", flag_values=fv)
   flags.DEFINE_integer("workers", None, "processes (default: all cores)", flag_values=fv)
   flags.DEFINE_boolean("progress", True, "print progress (--noprogress: quiet)", flag_values=fv)
 
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
   t0 = time.perf_counter()
   try:
     ep = generate.generate(args.task, args.normal, args.anomalous, args.seed, args.workers,
-                           progress=args.progress)
+                           progress=args.progress, version=int(args.version))
   except KeyboardInterrupt:
     print(f"\ninterrupted: nothing written to {args.out}", file=sys.stderr)
     return 130

@@ -1,7 +1,7 @@
 """The embedded default dataset: simulated episodes, generated on first use and cached on disk.
 
-The cache is keyed by task, generator version, seed and episode counts, so a change of the simulator
-(which bumps GENERATOR_VERSION) or of the sizes never serves stale data. Splits are generated from
+The cache is keyed by task, simulation version (data.sim_version), seed and episode counts, so another
+version or other sizes never serve stale data. Splits are generated from
 different seeds, so no episode is shared between them.
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 
+from anofjax import sim
 from anofjax.data import episodes as episodes_lib
 
 SPLITS = episodes_lib.SPLITS
@@ -25,26 +26,30 @@ def split_seed(seed: int, split: str) -> int:
   return seed * 1000 + SPLITS.index(split) + 1
 
 
-def dataset_dir(task: str, seed: int, sizes: dict) -> str:
-  from anofjax.sim import generate  # imported lazily: MuJoCo is only needed to generate
+def dataset_dir(task: str, seed: int, sizes: dict, version: int = sim.DEFAULT, noise: float = 1.0) -> str:
   tag = "-".join(f"{sizes[s][0]}n{sizes[s][1]}a" for s in SPLITS)
-  return os.path.join(cache_dir(), "sim", f"{task}-v{generate.GENERATOR_VERSION}-seed{seed}-{tag}")
+  noisy = "" if noise == 1.0 else f"-noise{noise:g}"
+  return os.path.join(cache_dir(), "sim", f"{task}-v{version}{noisy}-seed{seed}-{tag}")
 
 
 def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | None = None,
-         progress: bool = True) -> dict[str, episodes_lib.Episodes]:
-  """{split: Episodes} for a simulated task, generating and caching the files on first use."""
-  from anofjax.sim import generate
+         progress: bool = True, version: int = sim.DEFAULT, noise: float = 1.0) -> dict[str, episodes_lib.Episodes]:
+  """{split: Episodes} for a simulated task, generating and caching the files on first use.
 
+  noise: version 2: a factor on the sensor noise's std (the same episodes otherwise).
+  """
+  from anofjax.sim import generate  # imported lazily: MuJoCo is only needed to generate
+
+  version = generate.check_version(version)
   sizes = dict(DEFAULT_EPISODES, **(sizes or {}))
-  root = dataset_dir(task, seed, sizes)
+  root = dataset_dir(task, seed, sizes, version, noise)
   os.makedirs(root, exist_ok=True)
   out = {}
   for split in SPLITS:
     path = os.path.join(root, f"{split}.npz")
     if not os.path.exists(path):
       n, m = sizes[split]
-      ep = generate.generate(task, n, m, split_seed(seed, split), workers, progress)
+      ep = generate.generate(task, n, m, split_seed(seed, split), workers, progress, version, noise)
       episodes_lib.save(ep, path)  # atomic: a killed run leaves no half-written file behind
     out[split] = episodes_lib.load(path)
     out[split].meta["source"] = path

@@ -15,41 +15,61 @@ import sys
 import numpy as np
 import tqdm
 
+from anofjax import sim
 from anofjax.data import episodes as episodes_lib
-from anofjax.sim import runner
+from anofjax.sim import runner, version2
 from anofjax.sim import tasks as tasks_lib
 from anofjax.sim.tasks import base
 
-# Bump whenever a change to the simulation changes the data: cached datasets are keyed by it.
-GENERATOR_VERSION = 1
+# Cached datasets are keyed by version (anofjax/sim/__init__.py): a change to a version's data needs a new one.
+VERSIONS, LATEST, DEFAULT = sim.VERSIONS, sim.LATEST, sim.DEFAULT
 MAX_ATTEMPTS = 20
-# Mix of anomaly kinds among anomalous episodes.
-ANOMALY_MIX = {"push": 0.5, "push_state": 0.2, "obstruction": 0.3}
+# Mix of anomaly kinds among anomalous episodes, per version.
+ANOMALY_MIX = {1: {"push": 0.5, "push_state": 0.2, "obstruction": 0.3}, 2: version2.MIX}
 
 
-def episode_kinds(n_normal: int, n_anomalous: int, seed: int) -> list[str]:
+def check_version(version: int) -> int:
+  if version not in VERSIONS:
+    raise ValueError(f"data.sim_version={version!r}: the simulation has versions {VERSIONS} (the latest: {LATEST})")
+  return int(version)
+
+
+def episode_kinds(n_normal: int, n_anomalous: int, seed: int, version: int = DEFAULT) -> list[str]:
   """Kinds of the episodes in file order: normal ones first, then a shuffled anomaly mix."""
+  mix = ANOMALY_MIX[check_version(version)]
   rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA70]))
-  kinds = list(rng.choice(list(ANOMALY_MIX), size=n_anomalous, p=list(ANOMALY_MIX.values())))
+  kinds = list(rng.choice(list(mix), size=n_anomalous, p=list(mix.values())))
   return ["normal"] * n_normal + [str(k) for k in kinds]
 
 
-def simulate_one(task_name: str, kind: str, seed: int, index: int) -> dict:
-  """Simulate episode `index` of kind `kind`; re-draw (new attempt) on divergence."""
+def simulate_one(task_name: str, kind: str, seed: int, index: int, version: int = DEFAULT,
+                 noise: float = 1.0) -> dict:
+  """Simulate episode `index` of kind `kind`; re-draw (new attempt) on divergence.
+
+  noise: version 2: a factor on the sensor noise's std; the physics and every draw stay the same.
+  """
   task = tasks_lib.get(task_name)
   last = None
   for attempt in range(MAX_ATTEMPTS):
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, attempt]))
     params = task.sample(rng)
-    anomaly = base.sample_anomaly(task, params, rng, kind)
+    if version >= 2:
+      params, anomaly = version2.sample(task, params, rng, kind)
+      params["sensor"]["noise"] = noise
+    else:
+      anomaly = base.sample_anomaly(task, params, rng, kind)
     try:
-      rec = runner.run_episode(task, params, anomaly, rng)
+      rec = runner.run_episode(task, params, anomaly, rng, version)
     except runner.Diverged as e:
       last = e
       continue
     if kind != "normal" and rec.label.sum() == 0:
       # The anomaly never took hold (e.g. an obstacle the tool missed): re-draw, don't mislabel.
       last = RuntimeError(f"{kind} episode {index} produced no labelled step")
+      continue
+    if kind == "normal" and rec.info.get("stopped"):
+      # A protective stop in a normal run is a false stop, not normal data: its limits are drawn too low.
+      last = RuntimeError(f"normal episode {index} tripped the protective stop")
       continue
     a = rec.anomaly
     return dict(force=rec.force, state=rec.state, cond=rec.cond, label=rec.label, kind=kind,
@@ -68,15 +88,21 @@ def _ignore_interrupt() -> None:
 
 
 def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers: int | None = None,
-             progress: bool = True) -> episodes_lib.Episodes:
+             progress: bool = True, version: int = DEFAULT, noise: float = 1.0) -> episodes_lib.Episodes:
   """Simulate `n_normal` normal and `n_anomalous` anomalous episodes of a task.
 
   Args:
     workers: processes to run episodes in (default: all cores). The result does not depend on it.
+    version: of the simulation (VERSIONS).
+    noise: version 2: a factor on the sensor noise (simulate_one).
   """
+  if noise != 1.0 and version < 2:
+    raise ValueError(f"data.sim_noise={noise}: only simulation version 2 scales its sensor noise")
+  if not noise > 0:
+    raise ValueError(f"data.sim_noise={noise}: must be > 0")
   task = tasks_lib.get(task_name)
-  kinds = episode_kinds(n_normal, n_anomalous, seed)
-  jobs = [(task_name, k, seed, i) for i, k in enumerate(kinds)]
+  kinds = episode_kinds(n_normal, n_anomalous, seed, version)
+  jobs = [(task_name, k, seed, i, version, noise) for i, k in enumerate(kinds)]
   workers = workers or os.cpu_count() or 1
   bar = tqdm.tqdm(total=len(jobs), desc=f"simulating {task_name}", unit="ep", disable=not progress)
   if workers <= 1:
@@ -94,7 +120,10 @@ def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers
         bar.update()
   bar.close()
   meta = dict(
-      task=task_name, rate_hz=runner.RATE_HZ, generator="anofjax.sim", generator_version=GENERATOR_VERSION,
+      task=task_name, rate_hz=runner.RATE_HZ, generator="anofjax.sim", generator_version=version,
       seed=seed, force_names=list(runner.FORCE_NAMES), state_names=list(task.state_names),
-      cond_names=list(task.cond_names), episodes=[r["info"] for r in recs])
+      cond_names=list(task.cond_names), kinds={k: kinds.count(k) for k in dict.fromkeys(kinds)},
+      episodes=[r["info"] for r in recs])
+  if version >= 2:
+    meta.update(kind_shares=dict(task.test_shares), noise=noise)
   return episodes_lib.concatenate(recs, meta)

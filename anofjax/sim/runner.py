@@ -1,8 +1,10 @@
 """Run one simulated episode: physics at 1 kHz, wrist F/T recorded at 100 Hz, anomalies injected.
 
 A task (see `tasks/base.py`) supplies the scene, the controller and what to observe; this module owns
-what every task shares: the settle-and-tare start, the external push, the obstruction bookkeeping,
-the sensor model (box filter, white noise, per-episode bias), per-step labels and divergence checks.
+what every task shares: the settle-and-tare start, the external push, the obstruction and missing-contact
+bookkeeping, the protective stop (version 2), the sensor (box filter, then `sensor.py`), per-step labels
+and divergence checks. Version 1 is the first generator, kept draw for draw; version 2 adds smooth pushes,
+compliant obstacles, the protective stop, missing contacts and the realistic sensor.
 """
 
 from __future__ import annotations
@@ -12,19 +14,19 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from anofjax.sim import sensor
+
 PHYSICS_DT = 0.001
 RATE_HZ = 100
 SETTLE_S = 0.3  # simulated before recording, to skip the start-up transient
 TARE_S = 0.2  # the sensor is zeroed over the last TARE_S of the settle phase, like a real wrist sensor
-FORCE_NOISE = 0.15  # N, white, per recorded sample
-TORQUE_NOISE = 0.006  # Nm
-FORCE_BIAS = 0.15  # N, per-episode offset left after taring (drift)
-TORQUE_BIAS = 0.005  # Nm
 PUSH_RAMP_S = 0.04  # a hand push rises and falls over tens of ms, not in one physics step
 DIVERGED_FORCE = 2000.0  # N; the clamp is 60 N, so this only happens when the physics blew up
 
 FORCE_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
-KINDS = ("normal", "push", "push_state", "obstruction")
+KINDS = ("normal", "push", "push_state", "obstruction", "missing")
+PUSHES = ("push", "push_state")
+STOP_DWELL = 0.02  # s the wrench must stay over a limit before the protective stop: not one noisy sample
 
 
 class Diverged(RuntimeError):
@@ -44,6 +46,11 @@ class Anomaly:
   direction: [3] unit push direction in the world frame.
   lever: [3] point of application relative to the tool's centre of mass (m): a push off-centre also
     loads the torque channels.
+  rise: version 2 pushes: rise and fall time (s) of the raised-cosine envelope (0: version 1's ramp).
+  tremor: (frequency Hz, relative amplitude, phase) of a hand's tremor on the push's magnitude.
+  sway: [3] change of the push direction from onset to release (a hand's push is not straight).
+  softness: time constant (s) of an obstacle's contact (MuJoCo solref): larger is more compliant; 0 keeps
+    the scene's default.
   """
 
   kind: str = "normal"
@@ -52,6 +59,10 @@ class Anomaly:
   magnitude: float = 0.0
   direction: tuple[float, float, float] = (0.0, 0.0, 0.0)
   lever: tuple[float, float, float] = (0.0, 0.0, 0.0)
+  rise: float = 0.0
+  tremor: tuple[float, float, float] = (0.0, 0.0, 0.0)
+  sway: tuple[float, float, float] = (0.0, 0.0, 0.0)
+  softness: float = 0.0
 
 
 @dataclasses.dataclass
@@ -68,13 +79,21 @@ class Recording:
 
 def push_force(anomaly: Anomaly, t: float) -> np.ndarray | None:
   """[3] world-frame force of a push at time t (ramped in and out), or None."""
-  if anomaly.kind not in ("push", "push_state"):
+  if anomaly.kind not in PUSHES:
     return None
   s = t - anomaly.onset
   if s < 0.0 or s > anomaly.duration:
     return None
-  ramp = min(1.0, s / PUSH_RAMP_S, (anomaly.duration - s) / PUSH_RAMP_S)
-  return anomaly.magnitude * ramp * np.asarray(anomaly.direction)
+  if anomaly.rise <= 0.0:
+    ramp = min(1.0, s / PUSH_RAMP_S, (anomaly.duration - s) / PUSH_RAMP_S)
+    return anomaly.magnitude * ramp * np.asarray(anomaly.direction)
+  # A hand: raised-cosine onset and release (a bell when the push is short), tremor, a drifting direction.
+  edge = min(1.0, s / anomaly.rise, (anomaly.duration - s) / anomaly.rise)
+  envelope = 0.5 - 0.5 * np.cos(np.pi * edge)
+  hz, amp, phase = anomaly.tremor
+  envelope *= 1.0 + amp * np.sin(2 * np.pi * hz * s + phase)
+  direction = np.asarray(anomaly.direction) + np.asarray(anomaly.sway) * (s / anomaly.duration)
+  return anomaly.magnitude * envelope * direction / np.linalg.norm(direction)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -107,8 +126,13 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, geom: int, bodies: set[
   return False
 
 
-def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator) -> Recording:
+def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, version: int = 1) -> Recording:
   """Simulate one episode of `task` with `params` (from `task.sample`) and `anomaly`.
+
+  Version 2 reads from `params`: "stop" ([force N, torque Nm, keep], the protective stop: past either
+  limit on the robot's own tared wrist reading for STOP_DWELL, the robot holds still for the rest of the
+  episode, as a cobot that waits for its operator, keeping the share `keep` of its tracking error, so of
+  the force it pressed with) and "sensor" (`sensor.sample_v2`).
 
   Raises:
     Diverged: the physics became invalid; the caller re-draws the episode.
@@ -135,9 +159,15 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator) 
   obstructed = False
 
   pushed = [tool]  # the body that carried the last push, to clear it
+  ft = model.site("ft").id
+  rot, pos, speed = np.zeros((n_rec, 3, 3)), np.zeros((n_rec, 3)), np.zeros(n_rec)
+  limits = np.asarray(params["stop"], float) if version >= 2 else None
+  stop = dict(over=0, hold=None, t=-1.0)
 
   def step(t: float) -> np.ndarray:
     controller(t, model, data)
+    if stop["hold"] is not None:
+      data.ctrl[:6] = stop["hold"]
     f = push_force(anomaly, t)
     data.xfrc_applied[pushed[0]] = 0.0
     if f is not None:
@@ -160,14 +190,29 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator) 
     for j in range(sub):
       t = (i * sub + j) * PHYSICS_DT
       if anomaly.kind == "obstruction" and not obstructed and t >= anomaly.onset:
+        obstacle = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obstacle")
+        if anomaly.softness > 0.0 and obstacle >= 0:
+          model.geom_solref[obstacle] = anomaly.softness, 1.0
         task.obstruct(model, data, params, anomaly)
         obstructed = True
-      acc += step(t)
-      if anomaly.kind in ("push", "push_state"):
+      raw = step(t)
+      acc += raw
+      if anomaly.kind in PUSHES:
         active |= anomaly.onset <= t <= anomaly.onset + anomaly.duration
       elif obstructed:
         active |= task.is_obstructed(model, data, robot)
+      elif anomaly.kind == "missing":
+        active |= task.is_missing(model, data, params, t)
+      if limits is not None and stop["hold"] is None:
+        w = raw - tare
+        over = np.linalg.norm(w[:3]) > limits[0] or np.linalg.norm(w[3:]) > limits[1]
+        stop["over"] = stop["over"] + 1 if over else 0
+        if stop["over"] * PHYSICS_DT >= STOP_DWELL:
+          q = data.qpos[:6]
+          stop["hold"], stop["t"] = q + limits[2] * (data.ctrl[:6] - q), t
     force[i] = acc / sub - tare
+    rot[i], pos[i] = data.site_xmat[ft].reshape(3, 3), data.site_xpos[ft]
+    speed[i] = np.linalg.norm(data.qvel[:3])
     label[i] = active
     s, c = task.observe(model, data, params)
     state.append(s)
@@ -177,13 +222,16 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator) 
     if np.abs(force[i, :3]).max() > DIVERGED_FORCE:
       raise Diverged(f"{task.name}: |F| = {np.abs(force[i, :3]).max():.0f} N at t={i / RATE_HZ:.2f}s")
 
-  noise = np.array([FORCE_NOISE] * 3 + [TORQUE_NOISE] * 3)
-  bias = np.array([FORCE_BIAS] * 3 + [TORQUE_BIAS] * 3) * rng.standard_normal(6)
-  force = force + bias + noise * rng.standard_normal(force.shape)
+  if version >= 2:
+    force = sensor.record_v2(force, rot, pos, speed, RATE_HZ, params["sensor"], rng)
+  else:
+    force = sensor.record_v1(force, rng)
   state = np.asarray(state, np.float64)
   cond = np.asarray(cond, np.float64).reshape(n_rec, -1)
   if not (np.all(np.isfinite(state)) and np.all(np.isfinite(cond))):
     raise Diverged(f"{task.name}: non-finite state")
   info = dict(task.info(model, data, params))
+  if version >= 2:
+    info.update(stopped=float(stop["hold"] is not None), t_stop=stop["t"])
   return Recording(force.astype(np.float32), state.astype(np.float32), cond.astype(np.float32), label,
                    anomaly, info)

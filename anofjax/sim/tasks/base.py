@@ -30,6 +30,16 @@ class Task:
   contact_direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
   # Magnitude range (N) of a normal contact force; `push_state` pushes draw from it.
   contact_force: tuple[float, float] = (5.0, 15.0)
+  # Version 2: ranges of the protective stop's limits on the wrist force (N) and torque (Nm), drawn per
+  # episode above what normal episodes reach (a normal episode that trips the stop is re-drawn).
+  stop_force: tuple[float, float] = (40.0, 55.0)
+  stop_torque: tuple[float, float] = (6.0, 7.5)
+  # Version 2's difficulty, calibrated per task on a plain iForest against the paper's (docs/data.md):
+  # magnitude ranges (N) of random pushes (log-uniform) and of contact-like pushes in free motion
+  # (uniform), and each kind's share of the anomalous test windows.
+  push_range: tuple[float, float] = (2.0, 20.0)
+  push_state_range: tuple[float, float] = (5.0, 15.0)
+  test_shares: dict = {"push": 0.25, "push_state": 0.25, "obstruction": 0.25, "missing": 0.25}
 
   # --- per-episode randomness -----------------------------------------------------------------
   def sample(self, rng: np.random.Generator) -> dict:
@@ -84,6 +94,24 @@ class Task:
     """Whether the robot is obstructed now (labels the step). Default: the obstacle touches the robot
     or what it holds."""
     return runner.touching(model, data, model.geom("obstacle").id, robot_bodies | self.held_bodies(model, data))
+
+  def vary(self, params: dict, rng: np.random.Generator) -> dict:
+    """Version 2: `params` with more normal variety (wider ranges than version 1 draws); default: as is."""
+    return params
+
+  def missing(self, params: dict, rng: np.random.Generator) -> dict:
+    """Version 2: `params` of the same episode without the contact the task expects (the object is not
+    there, the joint is already loose); the robot does not know and runs its program."""
+    raise NotImplementedError
+
+  def missing_window(self, params: dict) -> tuple[float, float]:
+    """Times (s) during which a normal episode feels the contact that `missing` removes."""
+    raise NotImplementedError
+
+  def is_missing(self, model: mujoco.MjModel, data: mujoco.MjData, params: dict, t: float) -> bool:
+    """Whether the expected contact is missing now (labels the step). Default: inside missing_window."""
+    t0, t1 = self.missing_window(params)
+    return t0 <= t <= t1
 
   def push_body(self, model: mujoco.MjModel, data: mujoco.MjData) -> int:
     """The body an external push is applied to right now (default: the tool, below the sensor).
@@ -149,4 +177,5 @@ def sample_anomaly(task: Task, params: dict, rng: np.random.Generator, kind: str
     return sample_obstruction(task, params, rng)
   if kind in ("push", "push_state"):
     return sample_push(task, params, rng, state_dependent=kind == "push_state")
-  raise ValueError(f"unknown episode kind {kind!r}; choose one of {runner.KINDS}")
+  raise ValueError(f"unknown version-1 episode kind {kind!r}; choose one of {runner.KINDS[:4]} (version 2 "
+                   "adds 'missing')")

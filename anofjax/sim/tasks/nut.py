@@ -22,7 +22,10 @@ lifts it off and waits in free air.
 State: the TCP (socket centre at the nut's top face) pose relative to the bolt seat. Condition: the bolt
 seat pose in the robot (world) frame, constant over the episode.
 Obstruction: the nut seizes (galled thread) a little after onset while the robot keeps turning: the
-wrist torque rises to the controller's 8 Nm clamp and the robot cannot lift the loaded socket off.
+wrist torque rises to the controller's 8 Nm clamp (version 2: to its protective limit, and the seizure
+may be compliant) and the robot cannot lift the loaded socket off.
+Missing (version 2): the nut is loose (a stripped thread): it turns with its run-down friction only and
+never builds torque.
 
 Where a push lands: the runner pushes the tool, below the wrist sensor. With the socket on the nut such
 a push goes straight into the nut and barely reaches the sensor (median 15 %, as little as 3 %),
@@ -76,6 +79,11 @@ class NutTightening(Task):
   # In normal contact the nut pushes the socket back up along the bolt axis with the press force.
   contact_direction = (0.0, 0.0, 1.0)
   contact_force = (3.0, 8.0)
+  stop_force = (12.0, 20.0)  # normal episodes reach <= 10 N
+  stop_torque = (7.0, 7.6)  # ... and <= 6.5 Nm (version 2's widest target torque)
+  push_range = (0.2, 2.0)
+  push_state_range = (0.3, 1.5)
+  test_shares = {"push": 0.35, "push_state": 0.15, "obstruction": 0.1, "missing": 0.4}
 
   def sample(self, rng):
     rundown = float(rng.uniform(0.25, 0.6))  # Nm, friction torque of the unloaded nut
@@ -94,6 +102,11 @@ class NutTightening(Task):
         wait=float(rng.uniform(0.6, 0.9)), hold=float(rng.uniform(0.4, 0.8)),
         rest=float(rng.uniform(0.7, 1.0)),
     )
+
+  def vary(self, p, rng):
+    # Joints tightened to 2-6.5 Nm (version 1: 3-5) at 0.3-1.3 rad/s, pressed with 2-10 N.
+    return dict(p, final_torque=float(rng.uniform(2.0, 6.5)), speed=float(rng.uniform(0.3, 1.3)),
+                press=float(rng.uniform(0.001, 0.005)))
 
   # --- geometry and timing ------------------------------------------------------------------------
   def tcp_offset(self, p):
@@ -253,7 +266,18 @@ class NutTightening(Task):
     jnt = model.joint("nut").id
     q = data.qpos[model.jnt_qposadr[jnt]]
     model.jnt_range[jnt, 1] = q + 0.002 + (1.0 - anomaly.magnitude) * SEIZE_MAX
-    model.jnt_solref[jnt] = [0.004, 1.0]
+    model.jnt_solref[jnt] = [anomaly.softness or 0.004, 1.0]
+
+  def missing(self, p, rng):
+    return dict(p, stiffness=0.0, friction=0.0)
+
+  def missing_window(self, p):
+    # From where a normal nut's torque has grown 1 Nm past its run-down until the socket is backed off.
+    wps = self._setpoints(p)
+    t0, t1, t2, t3, _ = self.phases(p)
+    t = np.linspace(t0, t1, 400)
+    turned = wps[2][1][5] - robot.waypoint_setpoints(t, wps)[:, 5]
+    return float(t[np.argmax(turned >= _backlash() + 1.0 / p["k_total"])]), t3
 
   def is_obstructed(self, model, data, robot_bodies):
     # The seized nut sits at its stop while the robot still twists it.

@@ -4,7 +4,8 @@ The bottle is held by a weld (the grasp) under a two-finger gripper. The robot m
 spot, descends slowly until the bottle stands on the table, presses lightly, releases and retreats.
 State: the TCP (bottle base) pose relative to the goal spot on the table. No condition variables.
 Obstruction: a block appears under the bottle during the descent; the robot presses on it and
-saturates at its force clamp.
+saturates at its force clamp (version 2: stops at its protective limit).
+Missing (version 2): the gripper closed on nothing; the robot carries no weight and sets down nothing.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ class Placement(Task):
   name = "placement"
   contact_direction = (0.0, 0.0, 1.0)
   contact_force = (4.0, 14.0)
+  stop_force = (26.0, 38.0)  # normal episodes reach <= 19 N
+  stop_torque = (1.5, 3.0)  # ... and <= 0.25 Nm
+  push_range = (3.0, 28.0)
+  push_state_range = (5.0, 18.0)
+  test_shares = {"push": 0.32, "push_state": 0.33, "obstruction": 0.25, "missing": 0.1}
 
   def sample(self, rng):
     radius = float(rng.uniform(0.03, 0.04))
@@ -114,6 +120,9 @@ class Placement(Task):
     data.qpos[adr:adr + 3] = centre
     data.qpos[adr + 3:adr + 7] = quat
     eq = model.equality("grasp").id
+    if p.get("missing"):  # the bottle stands out of reach; the weld never holds it
+      data.qpos[adr:adr + 3] = [1.0, 1.0, p["half_h"]]
+      data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
     # Weld relative pose: bottle frame in the tool frame (data = anchor, relpos, relquat, torquescale).
     model.eq_data[eq, 3:6] = [0, 0, -2 * PALM_H - p["half_h"]]
     model.eq_data[eq, 6:10] = [1, 0, 0, 0]
@@ -124,9 +133,11 @@ class Placement(Task):
     track = robot.Track(wps, self.duration(p), offset=np.array([0, 0, self.tcp_offset(p), 0, 0, 0]))
     eq = model.equality("grasp").id
 
+    holds = not p.get("missing")
+
     def control(t, model, data):
       data.ctrl[:6] = track(t)
-      data.eq_active[eq] = t < release
+      data.eq_active[eq] = holds and t < release
 
     return control
 
@@ -146,6 +157,16 @@ class Placement(Task):
     # During the first half of the slow descent or late in the move: the block fits under the bottle.
     t_move_end = 0.4 + p["move"]
     return t_move_end - 0.5, t_move_end + 0.2
+
+  def missing(self, p, rng):
+    return dict(p, missing=True)
+
+  def missing_window(self, p):
+    # From the planned touch-down of the bottle until the release.
+    wps, release = self._setpoints(p)
+    t = np.linspace(wps[1][0], wps[2][0], 200)
+    z = robot.waypoint_setpoints(t, wps)[:, 2]
+    return float(t[np.argmax(z <= 0.0)]), release
 
   def obstacle_pose(self, model, data, p, anomaly):
     # A block under the bottle, its top between the table and the bottle's base: the bottle lands on it.

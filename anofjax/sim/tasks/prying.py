@@ -18,7 +18,9 @@ comes from the impedance controller lagging its setpoint, so it is bounded by th
 
 State: the pose of the blade tip relative to the under-block. No condition variables.
 Obstruction: a block appears just above the upper block while the nails still hold; the upper block
-jams against it, the robot keeps raising and saturates at its clamp.
+jams against it, the robot keeps raising and saturates at its clamp (version 2: stops at its protective
+limit).
+Missing (version 2): the nails are already pulled; the upper block lifts with little more than its weight.
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ class Prying(Task):
   # In contact the upper block presses the blade down; pushes mimicking it act downwards.
   contact_direction = (0.0, 0.0, -1.0)
   contact_force = (15.0, 45.0)
+  stop_force = (46.0, 55.0)  # normal episodes reach <= 44 N
+  stop_torque = (2.5, 4.0)  # ... and <= 2 Nm
+  push_range = (20.0, 100.0)
+  push_state_range = (30.0, 60.0)
+  test_shares = {"push": 0.35, "push_state": 0.2, "obstruction": 0.4, "missing": 0.05}
 
   def sample(self, rng):
     mass = float(rng.uniform(0.22, 0.42))  # pine, 20 x 9 x 3 cm
@@ -238,6 +245,15 @@ class Prying(Task):
     # the upper block is free, and the blocks have not parted yet.
     _, _, t_lift, _, _, _ = self._times(p)
     return t_lift - 0.5, t_lift + 0.2
+
+  def missing(self, p, rng):
+    # Nails that hold a little more than the block's weight (so it still rises with the bar) and no spring.
+    return dict(p, strength=float(p["mass"] * 9.81 * rng.uniform(1.1, 1.6)), stiffness=0.0)
+
+  def missing_window(self, p):
+    # While the robot raises the blade and holds: when the nails resist in a normal episode.
+    _, _, t_lift, t_rel, _, _ = self._times(p)
+    return t_lift, t_rel
 
   def obstacle_pose(self, model, data, p, anomaly):
     # A block resting just above the upper block, over its middle, away from the bar: the upper block

@@ -23,7 +23,10 @@ decides from what it measures (wrist force, TCP height), so anomalies change its
 State: the TCP (socket mouth centre) pose relative to the bolt frame (at the nut top centre).
 Condition: the bolt pose in the world frame, position + 6D rotation, constant per episode.
 Obstruction: a block appears between socket and nut early in the approach, while the gap is wider than
-the block; the robot presses on it and saturates at its force clamp, never reaching the nut.
+the block; the robot presses on it and saturates at its force clamp (version 2: stops at its protective
+limit), never reaching the nut.
+Missing (version 2): no nut on the bolt; the socket sinks past where the nut should stop it and settles
+on the fixture block below.
 """
 
 from __future__ import annotations
@@ -119,6 +122,10 @@ class SocketMating(Task):
   # failed try (tens of N): push_state draws from the lower, everyday part.
   contact_direction = (0.0, 0.0, 1.0)
   contact_force = (4.0, 20.0)
+  stop_force = (47.0, 56.0)  # normal episodes reach <= 45 N (the forceful tries)
+  stop_torque = (1.5, 3.0)  # ... and <= 0.6 Nm
+  push_range = (2.0, 20.0)
+  push_state_range = (4.0, 20.0)
 
   def sample(self, rng):
     bolt = [float(rng.uniform(-0.12, 0.12)), float(rng.uniform(-0.12, 0.12))]
@@ -210,7 +217,7 @@ class SocketMating(Task):
       <site name="bolt" pos="0 0 0" size="0.003"/>
       <geom name="shank" type="cylinder" size="0.005 {NUT_H / 2}" pos="0 0 {-NUT_H / 2}" contype="0"
             conaffinity="0" rgba="0.5 0.5 0.5 1"/>
-      {nut_geoms()}
+      {"" if p.get("missing") else nut_geoms()}
     </body>"""
     # Socket and nut: steel on steel with the episode's friction; condim 3 (no torsional friction term:
     # the many contact points already resist turning); density of steel for the walls. Collision bits:
@@ -357,6 +364,17 @@ class SocketMating(Task):
   def execution_window(self, p):
     # Pushes start while the socket is being mated; once seated, the nut takes most of a push.
     return 0.5, self._times(p)["engage"]
+
+  def missing(self, p, rng):
+    return dict(p, missing=True)
+
+  def missing_window(self, p):
+    t = self._times(p)
+    return t["app"], t["end"]
+
+  def is_missing(self, model, data, p, t):
+    # From where the nut should have stopped the socket: the mouth below the nut top's touch gate.
+    return bool(data.site("tcp").xpos[2] < self.nut_top(p) + TOUCH_GATE)
 
   def _approach_gap_time(self, p, gap: float) -> float:
     """Time at which the planned mouth height above the nut top falls below `gap` during the approach."""
