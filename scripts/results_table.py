@@ -1,30 +1,52 @@
-"""Collect eval.json files into the Markdown table of docs/results.md.
+"""Collect eval.json files into the Markdown tables of docs/results.md.
 
-python scripts/results_table.py runs/*/eval.json
+python scripts/results_table.py runs/*/eval.json              # F1_c, F1_best, AUROC, AUPRC per row
+python scripts/results_table.py --by_kind W/*/*/seed0/eval.json   # AUROC overall and per anomaly kind
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 
 TASKS = ("placement", "prying", "socket", "nut")
+KINDS = ("push", "push_state", "obstruction", "missing")
 
 
-def main(paths: list[str]) -> None:
+def _order(key) -> tuple:
+  """Per task: AnoF-Diff, the ablations, the rest; each method's scorers as parallel, paper, iterative."""
+  method, scorer, task = key
+  group = 0 if method == "AnoF-Diff" else 1 if "ablation" in method else 2
+  return (TASKS.index(task) if task in TASKS else 9, group, method,
+          {"parallel": 0, "paper": 1, "iterative": 2}.get(scorer, 3), scorer)
+
+
+def main(argv=None) -> None:
+  ap = argparse.ArgumentParser()
+  ap.add_argument("paths", nargs="+")
+  ap.add_argument("--by_kind", action="store_true", help="AUROC per anomaly kind instead of the F1 columns")
+  args = ap.parse_args(argv)
   rows = {}
-  for p in paths:
+  for p in args.paths:
     for r in json.load(open(p))["rows"]:
       rows[(r["method"], r["scorer"], r["task"])] = r
-  order = {("AnoF-Diff", "parallel"): 0, ("AnoF-Diff", "iterative"): 1, ("Diffusion ablation", "parallel"): 2,
-           ("Diffusion ablation", "iterative"): 3}
-  print("| task | method | scorer | F1_c | F1_best (oracle) | AUROC | AUPRC |")
-  print("|---|---|---|---|---|---|---|")
-  for key in sorted(rows, key=lambda k: (TASKS.index(k[2]) if k[2] in TASKS else 9, order.get(k[:2], 9))):
+  if args.by_kind:
+    kinds = [k for k in KINDS if any(k in r.get("by_kind", {}) for r in rows.values())]
+    print("| task | method | scorer | AUROC | " + " | ".join(kinds) + " |")
+    print("|---|---|---|---|" + "---|" * len(kinds))
+  else:
+    print("| task | method | scorer | F1_c | F1_best (oracle) | AUROC | AUPRC |")
+    print("|---|---|---|---|---|---|---|")
+  for key in sorted(rows, key=_order):
     r = rows[key]
-    print(f"| {r['task']} | {r['method']} | {r['scorer']} | " +
-          " | ".join(f"{r[k]:.3f}" for k in ("F1_c", "F1_best", "AUROC", "AUPRC")) + " |")
+    if args.by_kind:
+      per = r.get("by_kind", {})
+      vals = [f"{per[k]['AUROC']:.3f}" if k in per else "–" for k in kinds]
+      print(f"| {r['task']} | {r['method']} | {r['scorer']} | {r['AUROC']:.3f} | " + " | ".join(vals) + " |")
+    else:
+      print(f"| {r['task']} | {r['method']} | {r['scorer']} | " +
+            " | ".join(f"{r[k]:.3f}" for k in ("F1_c", "F1_best", "AUROC", "AUPRC")) + " |")
 
 
 if __name__ == "__main__":
-  main(sys.argv[1:])
+  main()
