@@ -1,7 +1,7 @@
 """One comparison table from several `python -m anofjax.compare` runs' results.json files.
 
 python scripts/merge_results.py --out results results/results.json runs/sim-v2-anofdiff/results.json \
-    [--columns F1_c,F1_best,AUROC]
+    [--columns F1_c,F1_best,AUROC] [--legacy 1]
 
 Each file's rows carry their entry (the comparison's method key), task and seed; a later file's rows
 replace an earlier file's rows of the same entry and task (e.g. a method re-run or re-scored after a
@@ -15,6 +15,7 @@ import json
 import os
 
 from anofjax import compare, methods
+from anofjax.methods import anofdiff
 
 
 def _entry(row: dict) -> str:
@@ -35,10 +36,19 @@ def _read(path: str) -> list[dict]:
           and (r["entry"], r["task"]) not in has_paper else r for r in rows]
 
 
-def merge(paths: list[str]) -> list[dict]:
+def _without_c(rows: list[dict]) -> list[dict]:
+  """Rows of a file written before the paper's ablation diffused c: its "ablation" is ablation_nocond."""
+  return [dict(r, entry="ablation_nocond", method=anofdiff.NAMES["all"]) if r["entry"] == "ablation" else r
+          for r in rows]
+
+
+def merge(paths: list[str], legacy: int = 0) -> list[dict]:
+  """legacy: how many of the first files were written before the "joint" ablation (see _without_c)."""
   rows: list[dict] = []
-  for path in paths:
+  for i, path in enumerate(paths):
     new = _read(path)
+    if i < legacy:
+      new = _without_c(new)
     replaced = {(r["entry"], r["task"]) for r in new}
     rows = [r for r in rows if (r["entry"], r["task"]) not in replaced] + new
   return rows
@@ -49,8 +59,11 @@ def main(argv=None) -> None:
   ap.add_argument("files", nargs="+", help="results.json files, earliest first")
   ap.add_argument("--out", required=True)
   ap.add_argument("--columns", default=",".join(compare.METRICS))
+  ap.add_argument("--legacy", type=int, default=0,
+                  help="the first LEGACY files were written before the ablation diffused c (before December "
+                       "2026, e.g. results/results.json): their ablation rows are the one without c")
   args = ap.parse_args(argv)
-  rows = merge(args.files)
+  rows = merge(args.files, args.legacy)
   order = {m: i for i, m in enumerate(compare.METHODS)}
   rows.sort(key=lambda r: order[r["entry"]])  # the table's rows in the comparison's order
   tasks = list(dict.fromkeys(t for t in compare.TASKS + compare.REAL_TASKS if any(r["task"] == t for r in rows)))

@@ -61,6 +61,8 @@ def _copy(src, dst) -> str:
     ("eval.timesteps", (0, 10), "config.eval.timesteps = (0, 10): must be a non-empty tuple of integers in 1..100"),
     ("eval.error", "mse", "config.eval.error = 'mse': must be 'squared' or 'norm' (the paper's)"),
     ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'joint', 'all')"),
+    ("data.sim_version", 3, "config.data.sim_version = 3: the simulation has versions 1, 2 (the latest: 2)"),
+    ("data.sim_noise", 0.0, "config.data.sim_noise = 0.0: must be > 0"),
 ])
 def test_a_config_value_out_of_range_is_refused_before_any_work(tmp_path, key, value, says):
   """train.steps=0 used to exit 0 with an eval.json of an untrained network, batch_size=0 to fail with
@@ -75,6 +77,15 @@ def test_a_config_value_out_of_range_is_refused_before_any_work(tmp_path, key, v
   with pytest.raises(config_validation.ConfigError, match=re.escape(says)):
     experiment.train_and_evaluate(cfg, str(wd), progress=False)
   assert not wd.exists()
+
+
+def test_a_noise_factor_on_version_1_is_refused_not_ignored(tmp_path):
+  from anofjax import config_validation
+
+  cfg = _config()
+  cfg.data.sim_version, cfg.data.sim_noise = 1, 2.0
+  with pytest.raises(config_validation.ConfigError, match="only data.sim_version=2 scales its sensor noise"):
+    experiment.train_and_evaluate(cfg, str(tmp_path / "wd"), progress=False)
 
 
 def test_resume_with_other_log_or_save_intervals_is_allowed(trained, splits, tmp_path):
