@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import pickle
 from typing import Callable
 
 from anofjax import checkpoint, methods, scoring
@@ -33,8 +34,13 @@ class Scorer:
   fn: (params, windows, key) -> scores [N], on raw windows force [N, L, Df], state [N, L, Ds], cond
     [N, Dc]; pure, jit/vmap-compatible; a window with a NaN/inf sample scores +inf.
   params: {"net": EMA network params, "scaler": min-max constants}, the first argument of fn.
+  model: the method's Model (None for a method fitted by its own library).
   name: which of the method's scorers fn is (e.g. AnoF-Diff's "parallel").
   score: the score settings fn was built with (e.g. {"timesteps": [1, 10, ...], ...}).
+  rolling_fn: (params, windows, key, j) -> [N], the default scorer's j-th (mod rolling_k) term alone on
+    raw windows, for the streaming detector's rolling-K mode (AnoF-Diff's K noise levels); None where
+    the method's score has no terms.
+  model_name: the method's row label (e.g. "AnoF-Diff", "KNN (window statistics)").
   threshold: tau from THRESHOLD_FILE when the workdir was calibrated (anofjax.online_eval) with this
     scorer and these score settings, else None (a tau of another K, or of the iterative score, is no
     threshold for this one); calibration: that file's content (rule, runs, scorer, score settings, ...).
@@ -46,11 +52,14 @@ class Scorer:
   dims: dict
   name: str
   score: dict
-  model: Model
+  model: Model | None
   meta: dict
   step: int
   threshold: float | None
   calibration: dict | None
+  rolling_fn: Callable | None = None
+  rolling_k: int | None = None
+  model_name: str = ""
 
 
 def read_calibration(workdir: str) -> dict | None:
@@ -69,13 +78,66 @@ def calibration_score(calibration: dict, meta: dict) -> dict:
   return dict(methods.from_recipe(meta["recipe"], legacy).score, **calibration.get("score", {}))
 
 
+def fitted_file(workdir: str) -> str | None:
+  """The pickle of a method fitted by its own library (iForest, the PyOD peers: detectors.FittedDetector)
+  that the workdir holds instead of checkpoints, or None."""
+  if os.path.isdir(os.path.join(workdir, "checkpoints")) or not os.path.isdir(workdir):
+    return None
+  found = sorted(f for f in os.listdir(workdir) if f.endswith(".pkl"))
+  return os.path.join(workdir, found[0]) if len(found) == 1 else None
+
+
+def _load_fitted(workdir: str, path: str, scorer: str | None, score: dict) -> Scorer:
+  """A fitted method as a Scorer whose fn calls its library on the host (jax.pure_callback), so the
+  streaming detector and online evaluation run it like any JAX scorer (not exportable)."""
+  import jax
+  import jax.numpy as jnp
+  import ml_collections
+  import numpy as np
+
+  if score:
+    raise ValueError(f"{workdir}: a fitted method has no score settings, got {sorted(score)}")
+  with open(path, "rb") as f:
+    d = pickle.load(f)
+  key, fitted, scaler = d["method"], d.get("fitted", d.get("forest")), d["scaler"]
+  m = methods.module(key)
+  name = scorer or m.SCORERS[0]
+  if name not in m.SCORERS:
+    raise ValueError(f"{workdir}: method {key!r} has scorers {list(m.SCORERS)}, not {name!r}")
+  config = ml_collections.ConfigDict(d["config"])
+  label = m.label(methods.hp_from_config(config)) if hasattr(m, "label") else m.NAME
+  dims = {r: int(np.asarray(scaler[r]["lo"]).size) for r in ("force", "state", "cond")}
+
+  def host(force, state, cond):
+    lead = force.shape[:-2]
+    batch = {"force": force.reshape((-1,) + force.shape[-2:]), "state": state.reshape((-1,) + state.shape[-2:]),
+             "cond": cond.reshape((-1, cond.shape[-1]))}
+    return np.asarray(m.score(fitted, batch), np.float32).reshape(lead)
+
+  def scaled(net, batch, key_):
+    del net, key_  # deterministic once fitted
+    shape = jax.ShapeDtypeStruct(batch["force"].shape[:1], jnp.float32)
+    return jax.pure_callback(host, shape, batch["force"], batch["state"], batch["cond"], vmap_method="broadcast_all")
+
+  calibration = read_calibration(workdir)
+  length = int(config.data.window)
+  return Scorer(fn=scoring.raw_score_fn(scaled, length, dims), params={"net": {}, "scaler": scaler}, length=length,
+                dims=dims, name=name, score={}, model=None, meta={"config": d["config"], "recipe": {"method": key}},
+                step=0, calibration=calibration, model_name=label,
+                threshold=float(calibration["threshold"]) if calibration and calibration.get("scorer") == name else None)
+
+
 def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
-  """The workdir's newest intact checkpoint as a Scorer.
+  """The workdir's newest intact checkpoint as a Scorer (or, for a method fitted by its own library,
+  its pickle: see `_load_fitted`).
 
   scorer: which of the method's scorers (default: its first, e.g. AnoF-Diff's "parallel").
   score: score settings that replace the method's defaults, e.g. timesteps=(1, 10, 20), score_chunk=0,
     score_dtype="bfloat16" (AnoF-Diff; see anofjax.methods.anofdiff.SCORE_DEFAULTS).
   """
+  fitted = fitted_file(workdir)
+  if fitted is not None:
+    return _load_fitted(workdir, fitted, scorer, score)
   restored = checkpoint.restore(workdir)
   model = methods.from_recipe(restored["meta"]["recipe"], score)
   name = scorer or next(iter(model.scorers))
@@ -87,11 +149,14 @@ def load(workdir: str, scorer: str | None = None, **score) -> Scorer:
   calibrated_alike = (calibration is not None and calibration.get("scorer", next(iter(model.scorers))) == name
                       and methods.same_scores(recipe["method"], calibration_score(calibration, restored["meta"]),
                                               model.score))
-  return Scorer(fn=scoring.raw_score_fn(model.scorers[name], recipe["length"], recipe["dims"]),
+  rolling = model.terms is not None and name == next(iter(model.scorers))  # the terms are the default's
+  return Scorer(model_name=model.name, fn=scoring.raw_score_fn(model.scorers[name], recipe["length"], recipe["dims"]),
                 params=restored["params"], length=recipe["length"], dims=dict(recipe["dims"]), name=name,
                 score=dict(model.score), model=model, meta=restored["meta"], step=restored["step"],
                 threshold=float(calibration["threshold"]) if calibrated_alike else None,
-                calibration=calibration)
+                calibration=calibration,
+                rolling_fn=scoring.raw_score_fn(model.terms, recipe["length"], recipe["dims"]) if rolling else None,
+                rolling_k=model.n_terms if rolling else None)
 
 
 def load_scorer(workdir: str, scorer: str | None = None, **score):

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from anofjax import alarms
+
 POLICIES = ("raise", "skip", "hold")
 
 
@@ -48,22 +50,47 @@ def push(buf: Buffer, force, state, cond, active) -> Buffer:
                 jnp.minimum(buf.count + active.astype(jnp.int32), length))
 
 
-def make_step(score_fn):
-  """step(params, buf, force, state, cond, active, key, i) -> (buf, scores [S], ready [S]), jitted.
+def make_step(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
+  """step(params, buf, alarm_state, force, state, cond, active, key, i) -> (buf, alarm_state, scores [S],
+  ready [S], alarm [S], stat [S]), jitted; the alarm is the rule's (anofjax.alarms) on ready scores.
 
-  score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.load_scorer).
-  The window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in
-  call would cost a dispatch per sample). The buffer is donated: the robot loop holds one copy of it.
+  score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.load_scorer). The
+  window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in call
+  would cost a dispatch per sample). The buffer is donated: the robot loop holds one copy of it.
+  rolling_k: score_fn(params, windows, key, j) -> [S] is instead one noise level's term (j = i mod K,
+    scoring.make_rolling_term_fn), and the score is the mean of each stream's last K terms: one network
+    pass per sample instead of K; a stream is ready once its last K windows were full.
   """
+  if rolling_k is not None and (int(rolling_k) != rolling_k or rolling_k < 1):
+    raise ValueError(f"rolling_k must be a count of noise levels >= 1, got {rolling_k}")
 
-  def step(params, buf, force, state, cond, active, key, i):
+  def step(params, buf, alarm_state, force, state, cond, active, key, i):
     buf = push(buf, force, state, cond, active)
-    scores = score_fn(params, {"force": buf.force, "state": buf.state, "cond": buf.cond},
-                      jax.random.fold_in(key, i))
-    ready = buf.count >= buf.force.shape[1]
-    return buf, jnp.where(ready, scores, 0.0), ready
+    windows = {"force": buf.force, "state": buf.state, "cond": buf.cond}
+    full = buf.count >= buf.force.shape[1]
+    k = jax.random.fold_in(key, i)
+    if rolling_k is None:
+      scores, ready = score_fn(params, windows, k), full
+    else:
+      j = i % rolling_k
+      term = score_fn(params, windows, k, j)
+      terms = jnp.where(full[:, None] & (jnp.arange(rolling_k) == j)[None], term[:, None], alarm_state["terms"])
+      n_terms = jnp.where(full, jnp.minimum(alarm_state["n_terms"] + 1, rolling_k), 0)
+      alarm_state = dict(alarm_state, terms=terms, n_terms=n_terms)
+      scores, ready = jnp.mean(terms, axis=1), n_terms >= rolling_k
+    scores = jnp.where(ready, scores, 0.0)
+    rule_state, alarm, stat = alarms.step(rule, alarm_state["rule"], scores, ready)
+    return buf, dict(alarm_state, rule=rule_state), scores, ready, alarm, stat
 
-  return jax.jit(step, donate_argnums=1)
+  return jax.jit(step, donate_argnums=(1, 2))
+
+
+def init_alarm_state(rule: alarms.Rule, n_streams: int, rolling_k: int | None = None) -> dict:
+  """The per-stream state beside the buffer: the alarm rule's, and rolling-K's last K terms [S, K]."""
+  out = {"rule": alarms.init(rule, n_streams)}
+  if rolling_k is not None:
+    out.update(terms=jnp.zeros((n_streams, rolling_k), jnp.float32), n_terms=jnp.zeros((n_streams,), jnp.int32))
+  return out
 
 
 class StreamingDetector:
@@ -82,10 +109,14 @@ class StreamingDetector:
     bad sample alarms.
   max_gap_s: with timestamps, a gap larger than this empties the stream's buffer (no window spans a
     gap) — or raises, if bad_sample is "raise". None: gaps are not checked.
+  rule: the alarm rule (anofjax.alarms.Rule: persistence, CUSUM, hysteresis); default: score >
+    threshold. Give a threshold or a rule, not both.
+  rolling_k: score_fn is a rolling-K term function (see make_step) with this K.
   """
 
-  def __init__(self, score_fn, params, length: int, dims: dict, threshold: float, n_streams: int = 1,
-               bad_sample: str = "raise", max_gap_s: float | None = None, max_bad: int = 10, seed: int = 0):
+  def __init__(self, score_fn, params, length: int, dims: dict, threshold: float | None = None,
+               n_streams: int = 1, bad_sample: str = "raise", max_gap_s: float | None = None, max_bad: int = 10,
+               seed: int = 0, rule: alarms.Rule | None = None, rolling_k: int | None = None):
     if bad_sample not in POLICIES:
       raise ValueError(f"bad_sample must be one of {POLICIES}, got {bad_sample!r}")
     if int(n_streams) != n_streams or n_streams < 1:
@@ -93,12 +124,18 @@ class StreamingDetector:
     if int(max_bad) != max_bad or max_bad < 0:
       raise ValueError(f"max_bad must be >= 0 (bad samples in a row bridged before the stream alarms), "
                        f"got {max_bad}")
-    self.params, self.length, self.dims, self.threshold = params, length, dims, float(threshold)
+    if (threshold is None) == (rule is None):
+      raise ValueError("give the detector a threshold (alarm when score > threshold) or an alarm rule "
+                       f"(anofjax.alarms.Rule), not {'both' if rule is not None else 'neither'}")
+    self.rule = rule if rule is not None else alarms.Rule("threshold", float(threshold))
+    self.params, self.length, self.dims, self.threshold = params, length, dims, float(self.rule.level)
     self.n, self.policy, self.max_gap, self.max_bad = int(n_streams), bad_sample, max_gap_s, int(max_bad)
     # Committed to the device from the start: the step's outputs are, and a buffer that changed from
     # uncommitted to committed after the first sample would compile the step a second time.
     self.buf = jax.device_put(init_buffer(self.n, length, dims), jax.devices()[0])
-    self._step = make_step(score_fn)
+    self._step = make_step(score_fn, self.rule, rolling_k)
+    self._rolling_k = rolling_k
+    self.alarm_state = jax.device_put(init_alarm_state(self.rule, self.n, rolling_k), jax.devices()[0])
     self._key = jax.random.PRNGKey(seed)
     self._i = 0
     # last good sample per stream, for "hold"
@@ -117,6 +154,9 @@ class StreamingDetector:
     idx = np.arange(self.n) if streams is None else np.atleast_1d(streams)
     mask = jnp.asarray(np.isin(np.arange(self.n), idx))
     self.buf = self.buf.replace(count=jnp.where(mask, 0, self.buf.count))
+    fresh = init_alarm_state(self.rule, self.n, self._rolling_k)
+    self.alarm_state = jax.tree.map(lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (old.ndim - 1)), new, old),
+                                    fresh, self.alarm_state)
     self._t[idx] = np.nan
     return idx
 
@@ -136,9 +176,10 @@ class StreamingDetector:
     """force [S, Df], state [S, Ds], cond [S, Dc] (S = n_streams; a single stream may drop the axis);
     t: [S] timestamps in s (a scalar for one stream), increasing on each stream, or None.
 
-    Returns score [S], ready [S], alarm [S] (score > threshold on a ready window, or the stream is
-    stale), health [S] ("good", "holding" or "stale"), bad_run [S] (bad samples in a row, 0 after a good
-    one) and the threshold.
+    Returns score [S], ready [S], alarm [S] (the rule's alarm on a ready window, e.g. score >
+    threshold, or the stream is stale), statistic [S] (the rule's D, see anofjax.alarms), health [S]
+    ("good", "holding" or "stale"), bad_run [S] (bad samples in a row, 0 after a good one) and the
+    threshold (the rule's level).
     """
     f, s, c = (self._sample(r, a, self.dims[r]) for r, a in (("force", force), ("state", state), ("cond", cond)))
     good = np.isfinite(f).all(1) & np.isfinite(s).all(1) & np.isfinite(c).all(1)
@@ -178,13 +219,13 @@ class StreamingDetector:
         last[good] = new[good]
       self._have |= good
     self._bad_run = np.where(good, 0, self._bad_run + 1)
-    self.buf, score, ready = self._step(self.params, self.buf, f, s, c, active, self._key,
-                                        np.uint32(self._i & 0xFFFFFFFF))
+    self.buf, self.alarm_state, score, ready, alarm, stat = self._step(
+        self.params, self.buf, self.alarm_state, f, s, c, active, self._key, np.uint32(self._i & 0xFFFFFFFF))
     self._i += 1
-    score, ready = jax.device_get((score, ready))
+    score, ready, alarm, stat = jax.device_get((score, ready, alarm, stat))
     stale = self._bad_run > self.max_bad
     health = np.where(stale, "stale", np.where(self._bad_run > 0, "holding", "good"))
-    return dict(score=score, ready=ready, alarm=(ready & (score > self.threshold)) | stale, threshold=self.threshold,
+    return dict(score=score, ready=ready, alarm=alarm | stale, statistic=stat, threshold=self.threshold,
                 health=health, bad_run=self._bad_run.copy())
 
 

@@ -1,6 +1,7 @@
 """Online evaluation of a trained workdir, the way the robot would run it (paper Algorithm 1).
 
 python -m anofjax.online_eval --workdir runs/socket [--runs=3] [--rule=max] [--false_alarm_rate=0.01] [--timesteps=1,10,20]
+    [--alarm_rules=persistence,cusum,hysteresis --target_per_h=1]
 
 1. Calibrate: stream the first `--runs` normal episodes of the calibration split and set tau by each
    rule of `online.calibrate` (the paper's online rule is "max" over three normal runs).
@@ -8,6 +9,9 @@ python -m anofjax.online_eval --workdir runs/socket [--runs=3] [--rule=max] [--f
    the onset and false alarms per normal episode and per hour.
 3. Write `workdir/online.json`: the threshold of `--rule` with its rule and calibration runs (what
    `anofjax.export` puts in the deployable file, and `replay` draws), every rule's threshold and metrics.
+4. With `--alarm_rules`: each alarm rule of anofjax.alarms, calibrated on every normal calibration
+   episode for `--target_per_h` false alarms per hour, and its metrics ("alarm_rules"). The test
+   split holds minutes of normal operation: `python -m anofjax.online_long` counts over hours.
 
 Only the first L-1 scores of an episode (no full window yet) are not scores. A NaN/inf score anywhere
 else comes from bad data: in a calibration run it is refused (a NaN threshold would never alarm), in a
@@ -19,6 +23,7 @@ Streaming one sample at a time and scoring every stride-1 window of the episode 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -28,28 +33,33 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import cli, inference, online
+from anofjax import alarms, cli, inference, online
 
 RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = inference.THRESHOLD_FILE
 
 
-def make_episode_scorer(score_fn):
-  """scores(params, windows, key, steps) -> [B]: window b scored alone with fold_in(key, steps[b]), as
-  `StreamingDetector` scores the window that ends at sample steps[b] of a single stream."""
+def make_episode_scorer(score_fn, rolling: bool = False):
+  """scores(params, windows, key, steps[, js]) -> [B]: window b scored alone with fold_in(key, steps[b]),
+  as `StreamingDetector` scores the window that ends at sample steps[b] of a single stream; rolling:
+  score_fn is a rolling-K term function, given the level index js[b]."""
 
-  def one(params, window, key, step):
+  def one(params, window, key, step, *j):
     w = jax.tree.map(lambda a: a[None], window)
-    return score_fn(params, w, jax.random.fold_in(key, step))[0]
+    return score_fn(params, w, jax.random.fold_in(key, step), *j)[0]
 
-  return jax.jit(jax.vmap(one, in_axes=(None, 0, None, 0)))
+  return jax.jit(jax.vmap(one, in_axes=(None, 0, None, 0) + ((0,) if rolling else ())))
 
 
-def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256) -> np.ndarray:
+def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256,
+                   rolling_k: int | None = None) -> np.ndarray:
   """[T] score of the window ending at each step of one episode (NaN before the first full window).
 
   ep: force [T, Df], state [T, Ds], cond [T, Dc]; the window's condition is its last sample's, as in
   the streaming buffer. Batches are padded to `batch` so one compiled shape serves every episode.
+  rolling_k: scorer is `make_episode_scorer(term_fn, rolling=True)`; the score at step i is the mean
+    of the terms of the windows ending at i - K + 1 .. i, the term of step i at level i mod K, as the
+    streaming detector's rolling-K mode scores it (NaN until K windows were full).
   """
   n_steps = len(ep["force"])
   if n_steps < length:
@@ -62,9 +72,16 @@ def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256)
     idx = np.arange(lo, min(lo + batch, len(ends)))
     pad = np.r_[idx, np.full(batch - len(idx), idx[-1])]
     w = {"force": force[pad], "state": state[pad], "cond": ep["cond"][ends[pad]]}
-    s = scorer(params, w, key, jnp.asarray(ends[pad], jnp.uint32))
+    extra = () if rolling_k is None else (jnp.asarray(ends[pad] % rolling_k, jnp.int32),)
+    s = scorer(params, w, key, jnp.asarray(ends[pad], jnp.uint32), *extra)
     out[ends[idx]] = np.asarray(s)[:len(idx)]
-  return out
+  if rolling_k is None:
+    return out
+  terms = out[length - 1:]
+  mean = np.full(n_steps, np.nan)
+  if len(terms) >= rolling_k:
+    mean[length - 2 + rolling_k:] = np.lib.stride_tricks.sliding_window_view(terms, rolling_k).mean(axis=1)
+  return mean
 
 
 def thresholds(cal_scores: list[np.ndarray], length: int, k_std: float, false_alarm_rate: float) -> dict:
@@ -74,7 +91,7 @@ def thresholds(cal_scores: list[np.ndarray], length: int, k_std: float, false_al
                               not_ready=length - 1) for r in RULES}
 
 
-def alarms(scores: np.ndarray, tau: float, length: int) -> np.ndarray:
+def threshold_alarms(scores: np.ndarray, tau: float, length: int) -> np.ndarray:
   """[T] alarm of an episode's scores [T]: score > tau, or not finite (bad data stops the robot too);
   the first L-1 steps, before the first full window, never alarm."""
   scores = np.asarray(scores)
@@ -85,19 +102,85 @@ def alarms(scores: np.ndarray, tau: float, length: int) -> np.ndarray:
 
 def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], taus: dict, rate_hz: float,
                     length: int) -> dict:
-  """{rule: summary} of the test episodes' alarms (`alarms`: score > tau or non-finite, after the first
+  """{rule: summary} of the test episodes' alarms (`threshold_alarms`: score > tau or non-finite, after the first
   L-1 steps) under each rule's threshold."""
   out = {}
   for rule, tau in taus.items():
-    per = [online.episode_metrics(alarms(s, tau, length), y, rate_hz) for s, y in zip(test_scores, labels)]
+    per = [online.episode_metrics(threshold_alarms(s, tau, length), y, rate_hz) for s, y in zip(test_scores, labels)]
     out[rule] = dict(threshold=tau, **online.summarize(per))
   return out
 
 
+def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float) -> dict:
+  """The issue's summary of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
+
+  false_alarms: alarm onsets in normal episodes and before the onset of anomalous ones' (counted over
+  the normal episodes' hours); detected: an alarm at or after the onset; stopped_before_onset: the
+  first alarm came before it (a robot that stops at its first alarm stopped a still-normal run).
+  """
+  per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(alarms.run_many(rule, scores), labels)]
+  s = online.summarize(per)
+  anom = [e for e in per if e["anomalous"]]
+  norm = [e for e in per if not e["anomalous"]]
+  hours = sum(e["duration_s"] for e in norm) / 3600.0
+  fa = sum(e["false_alarms"] for e in norm)
+  return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
+              false_alarms_per_h=fa / hours if hours else None,
+              normal_runs_with_alarm=int(sum(e["false_alarms"] > 0 for e in norm)), normal_runs=len(norm),
+              detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
+              median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
+              stopped_before_onset=int(sum(e["early"] for e in anom)))
+
+
+def sweep_levels(maxima: np.ndarray, n: int = 24) -> np.ndarray:
+  """[n] levels for an AMOC curve: from the median of the calibration runs' maxima of D to twice
+  their largest, geometric where all are positive."""
+  m = np.asarray(maxima)[np.isfinite(maxima)]
+  lo, hi = float(np.median(m)), float(m.max() + abs(m.max()))
+  return np.geomspace(lo, hi, n) if lo > 0 else np.linspace(lo, hi, n)
+
+
+def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) -> list[dict]:
+  """[{level, false_alarms_per_h, median_delay_s, detected, stopped_before_onset}] with the rule's
+  level replaced by each of `levels`."""
+  out = []
+  for lv in levels:
+    r = dataclasses.replace(rule, level=float(lv), low=None if rule.low is None else min(rule.low, float(lv)))
+    o = outcomes(r, scores, labels, rate_hz)
+    out.append(dict(level=float(lv), **{k: o[k] for k in ("false_alarms_per_h", "median_delay_s", "detected",
+                                                         "anomalous", "stopped_before_onset")}))
+  return out
+
+
+def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
+               target_per_h: float = 1.0, fit: str = "gumbel", k: int = 3, n: int = 5, ref_quantile: float = 0.95,
+               low_quantile: float = 0.9, sweep: bool = False) -> dict:
+  """{kind: params, target_per_h, outcomes (see `outcomes`)[, amoc]}: each alarm rule calibrated on the
+  normal runs' scores `cal_scores` for `target_per_h` false alarms per hour (alarms.calibrate), then run
+  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve."""
+  out = {}
+  for kind in kinds:
+    if kind not in alarms.KINDS:
+      raise ValueError(f"unknown alarm rule {kind!r}; use some of {alarms.KINDS}")
+    rule = alarms.calibrate(kind, cal_scores, rate_hz, target_per_h, fit,
+                            **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
+                            low_quantile=low_quantile)
+    out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit,
+                     **outcomes(rule, scores, labels, rate_hz))
+    if sweep:
+      probe = alarms.Rule("threshold") if kind == "hysteresis" else rule
+      out[kind]["amoc"] = amoc(rule, sweep_levels(alarms.run_maxima(probe, cal_scores)), scores, labels, rate_hz)
+  return out
+
+
 def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
-        seed: int = 0, batch: int = 256, progress: bool = True, **score) -> dict:
+        seed: int = 0, batch: int = 256, progress: bool = True, alarm_rules=(), target_per_h: float = 1.0,
+        fit: str = "gumbel", **score) -> dict:
   """Calibrate tau on `runs` normal calibration episodes, stream the test episodes, write online.json.
-  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's SCORE_DEFAULTS)."""
+  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's SCORE_DEFAULTS).
+  alarm_rules: kinds of anofjax.alarms (persistence, cusum, hysteresis, threshold), each calibrated on
+    every normal calibration episode for `target_per_h` false alarms per hour (`rate_rules`) and run
+    on the test episodes; online.json's "alarm_rules" (online_long counts them over hours)."""
   from anofjax import sources  # the edge that reads episodes
 
   if rule not in RULES:
@@ -106,6 +189,9 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
     raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
   if int(batch) != batch or batch < 1:
     raise ValueError(f"batch must be >= 1, got {batch} (windows scored per call)")
+  bad = [k for k in alarm_rules if k not in alarms.KINDS]
+  if bad:
+    raise ValueError(f"unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
   restored = inference.load(workdir, **score)
   length = restored.length
   scorer = make_episode_scorer(restored.fn)
@@ -115,8 +201,8 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
     raise ValueError(f"{workdir}: --runs {runs} but the calibration split has {len(normal)} normal episodes")
   key = jax.random.PRNGKey(seed)
   score_of = lambda ep: episode_scores(scorer, restored.params, ep, length, key, batch)
-  cal = [score_of(eps["calibration"].episode(int(i))) for i in normal[:runs]]
-  taus = thresholds(cal, length, k_std, false_alarm_rate)
+  cal = [score_of(eps["calibration"].episode(int(i))) for i in normal[:runs if not alarm_rules else None]]
+  taus = thresholds(cal[:runs], length, k_std, false_alarm_rate)
   test = eps["test"]
   test_scores, labels = [], []
   for i in range(test.num_episodes):
@@ -132,6 +218,9 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
                 step=restored.step,
                 rate_hz=test.meta["rate_hz"], task=test.meta["task"],
                 rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], length))
+  if alarm_rules:
+    result["alarm_rules"] = rate_rules(cal, test_scores, labels, float(test.meta["rate_hz"]), tuple(alarm_rules),
+                                       target_per_h, fit)
   with open(os.path.join(workdir, inference.THRESHOLD_FILE), "w") as f:
     json.dump(result, f, indent=1)
   return result
@@ -153,12 +242,18 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_float("k_std", 0.5, "k of the mean_std rule (mean + k std)", flag_values=fv)
   flags.DEFINE_float("false_alarm_rate", 0.01, "per window, for the quantile rule", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
+  flags.DEFINE_list("alarm_rules", [], f"also these alarm rules, of {alarms.KINDS}, calibrated for --target_per_h",
+                    flag_values=fv)
+  flags.DEFINE_float("target_per_h", 1.0, "false alarms per hour the --alarm_rules are calibrated for", flag_values=fv)
+  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the --alarm_rules' levels come from per-run maxima",
+                    flag_values=fv)
   cli.define_score_settings(fv)
 
 
 def main(argv=None) -> None:
   fv = cli.parse(_define, argv, "python -m anofjax.online_eval", __doc__)
-  r = run(fv.workdir, fv.runs, fv.rule, fv.k_std, fv.false_alarm_rate, fv.seed, **cli.score_settings(fv))
+  r = run(fv.workdir, fv.runs, fv.rule, fv.k_std, fv.false_alarm_rate, fv.seed, alarm_rules=tuple(fv.alarm_rules),
+          target_per_h=fv.target_per_h, fit=fv.fit, **cli.score_settings(fv))
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 
 

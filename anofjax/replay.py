@@ -67,7 +67,7 @@ def main(argv=None) -> None:
   i = args.episode if args.episode is not None else int(np.flatnonzero(test.episode_kind != "normal")[0])
   ep = test.episode(i)
   s = stream_episode(det, ep)
-  alarm = online_eval.alarms(s, tau, length)
+  alarm = online_eval.threshold_alarms(s, tau, length)
   t = np.arange(len(s)) / test.meta["rate_hz"]
   fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
   for c, n in enumerate(test.meta["force_names"][:3]):

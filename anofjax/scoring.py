@@ -59,18 +59,19 @@ def finite_windows(windows: dict) -> np.ndarray:
 
 
 def raw_score_fn(scaled_score_fn, length: int, dims: dict):
-  """score_fn(params, windows, key) -> [N] on raw windows, params = {"net": ..., "scaler": ...}.
+  """score_fn(params, windows, key, *extra) -> [N] on raw windows, params = {"net": ..., "scaler": ...};
+  extra arguments go to scaled_score_fn (a rolling-K term's level index).
 
   A window with a non-finite sample, or a non-finite score, scores NONFINITE_SCORE (+inf); its samples
   are zeroed before the network so that nothing of it reaches another window's computation.
   """
 
-  def score_fn(params, windows, key):
+  def score_fn(params, windows, key, *extra):
     check_windows(length, dims, windows)
     finite = {r: jnp.isfinite(windows[r]) for r in ROLES}
     ok = _all_finite(finite, jnp)
     clean = {r: jnp.where(finite[r], windows[r], 0.0) for r in ROLES}
-    s = scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], clean), key)
+    s = scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], clean), key, *extra)
     return jnp.where(ok & jnp.isfinite(s), s, NONFINITE_SCORE)
 
   return score_fn
@@ -196,6 +197,26 @@ def make_parallel_score_fn(spec: diffusion.Spec, timesteps=DEFAULT_TIMESTEPS, ta
   fn = functools.partial(parallel_scores, spec, timesteps=tuple(timesteps), target=target, chunk=chunk,
                          dtype=dtype, error=error)
   return raw_score_fn(fn, spec.length, _dims(spec))
+
+
+def rolling_terms(spec: diffusion.Spec, net_params, batch: dict, key, j, timesteps=DEFAULT_TIMESTEPS,
+                  target: str = "posterior_mean", dtype: str = "float32", error: str = DEFAULT_ERROR):
+  """[N] the term of noise level timesteps[j % K] alone in the parallel score's mean over K, for
+  scaled windows; j may be traced. The mean of K such terms over K levels is a K-level score."""
+  ts = jnp.asarray(timesteps, jnp.int32)
+  t = jax.lax.dynamic_slice_in_dim(ts, jnp.asarray(j, jnp.int32) % ts.shape[0], 1)
+  return parallel_scores(spec, net_params, batch, key, t, target=target, chunk=0, dtype=dtype, error=error)
+
+
+def make_rolling_term_fn(spec: diffusion.Spec, timesteps=DEFAULT_TIMESTEPS, target: str = "posterior_mean",
+                         dtype: str = "float32", error: str = DEFAULT_ERROR):
+  """term_fn(params, windows, key, j) -> [N] on raw windows: one network pass per window, at noise
+  level timesteps[j % K]. The streaming detector's rolling-K mode (online.make_step) averages a
+  stream's last K terms, each on the window one sample newer than the last."""
+  check_timesteps(spec, timesteps)
+  check_error(error)
+  fn = functools.partial(rolling_terms, spec, timesteps=tuple(timesteps), target=target, dtype=dtype, error=error)
+  return raw_score_fn(lambda p, b, key, j: fn(p, b, key, j), spec.length, _dims(spec))
 
 
 def make_iterative_score_fn(spec: diffusion.Spec, start: int | None = None, clip: float = 1.0):

@@ -1,9 +1,11 @@
-"""Per-new-sample latency of the streaming detector (push one sample, score the newest window).
+"""Per-new-sample latency of the streaming detector (push one sample, score the newest window, alarm).
 
-python bench/latency.py [--down-dims 16,32] [--length 64] [--streams 1 8] [--samples 300]
-python bench/latency.py --workdir runs/socket-online   # a trained model, its own size and K
-Prints JSON: p50 / p99 in ms per call for each stream count on this machine, and how many versions of
-the step were compiled (1: no recompilation after the first sample).
+python bench/latency.py --workdir runs/online/socket --out results/bench/latency-cpu.json
+python bench/latency.py [--size online] [--timesteps 1,10,20,30] [--streams 1 8] [--samples 2000]
+Prints (and with --out writes) JSON: a row per mode and stream count with p50 / p99 in ms per call on
+this machine and how many versions of the step were compiled (1: no recompilation after the first
+sample). Modes: "full", the K-level score of every new window (K network passes per sample);
+"rolling", rolling-K (one noise level per sample, the mean of the last K: one pass).
 """
 
 from __future__ import annotations
@@ -11,53 +13,70 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import sys
 import time
 
-import jax
 import numpy as np
 
-from anofjax import diffusion, inference, online, scoring
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _util  # noqa: E402
+
+from anofjax import inference, online, scoring  # noqa: E402
+
+
+def _time(det, dims, streams: int, samples: int, rng) -> dict:
+  sample = lambda: tuple(rng.standard_normal((streams, dims[r])) for r in ("force", "state", "cond"))
+  t0 = time.perf_counter()
+  det.feed(*sample())
+  first = time.perf_counter() - t0
+  for _ in range(min(100, samples)):  # warm the caches before timing
+    det.feed(*sample())
+  times = []
+  for _ in range(samples):
+    f, x, c = sample()
+    t0 = time.perf_counter()
+    det.feed(f, x, c)
+    times.append((time.perf_counter() - t0) * 1e3)
+  return dict(p50_ms=float(np.percentile(times, 50)), p99_ms=float(np.percentile(times, 99)),
+              mean_ms=float(np.mean(times)), first_call_s=first, compiled_versions=det._step._cache_size())
 
 
 def main() -> None:
   ap = argparse.ArgumentParser()
-  ap.add_argument("--down-dims", default="32,64,128")
+  ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
+  ap.add_argument("--size", default="online", choices=sorted(_util.SIZES), help="random model's U-Net")
+  ap.add_argument("--timesteps", default=",".join(map(str, scoring.DEFAULT_TIMESTEPS)), help="random model's K")
   ap.add_argument("--length", type=int, default=64)
   ap.add_argument("--streams", type=int, nargs="+", default=[1, 8])
-  ap.add_argument("--samples", type=int, default=300)
-  ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
+  ap.add_argument("--modes", nargs="+", default=["full", "rolling"], choices=["full", "rolling"])
+  ap.add_argument("--samples", type=int, default=2000)
+  ap.add_argument("--out", default=None, help="also write the JSON here")
   args = ap.parse_args()
   if args.workdir:
-    restored = inference.load(args.workdir)
-    fn, params, length, dims = restored.fn, restored.params, restored.length, restored.dims
-    down, k = ",".join(map(str, restored.meta["recipe"]["hp"]["down_dims"])), len(restored.score["timesteps"])
+    r = inference.load(args.workdir)
+    fns = {"full": r.fn, "rolling": r.rolling_fn}
+    params, length, dims, k = r.params, r.length, r.dims, r.rolling_k or len(r.score.get("timesteps", [])) or None
+    down = r.meta["recipe"]["hp"].get("down_dims")
   else:
-    length, dims, down, k = args.length, {"force": 6, "state": 9, "cond": 9}, args.down_dims, 10
-    spec = diffusion.Spec(length=length, force_dim=6, state_dim=9, cond_dim=9,
-                          down_dims=tuple(int(d) for d in down.split(",")))
-    params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
-              "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
-    fn = scoring.make_parallel_score_fn(spec, timesteps=scoring.PAPER_TIMESTEPS)  # K = 10
-  out = dict(machine=f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
-                     f"{jax.devices()[0].platform}", workdir=args.workdir, down_dims=down, length=length, K=k,
-             rows=[])
+    ts = tuple(int(t) for t in args.timesteps.split(","))
+    spec, params = _util.spec_and_params(args.size, args.length)
+    fns = {"full": scoring.make_parallel_score_fn(spec, ts), "rolling": scoring.make_rolling_term_fn(spec, ts)}
+    length, dims, k, down = args.length, dict(_util.DIMS), len(ts), list(_util.SIZES[args.size])
+  out = dict(machine=_util.machine(), workdir=args.workdir, down_dims=down, length=length, K=k,
+             samples=args.samples, rows=[])
   rng = np.random.default_rng(0)
-  for s in args.streams:
-    det = online.StreamingDetector(fn, params, length, dims, threshold=1e9, n_streams=s)
-    sample = lambda: tuple(rng.standard_normal((s, dims[r])) for r in ("force", "state", "cond"))
-    t0 = time.perf_counter()
-    det.feed(*sample())
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(args.samples):
-      f, x, c = sample()
-      t0 = time.perf_counter()
-      det.feed(f, x, c)
-      times.append((time.perf_counter() - t0) * 1e3)
-    out["rows"].append(dict(streams=s, p50_ms=float(np.percentile(times, 50)), p99_ms=float(np.percentile(times, 99)),
-                            first_call_s=compile_s, compiled_versions=det._step._cache_size()))
-  print(json.dumps(out, indent=1))
+  for mode in args.modes:
+    if fns[mode] is None:
+      continue
+    for s in args.streams:
+      det = online.StreamingDetector(fns[mode], params, length, dims, threshold=1e9, n_streams=s,
+                                     rolling_k=k if mode == "rolling" else None)
+      out["rows"].append(dict(mode=mode, streams=s, **_time(det, dims, s, args.samples, rng)))
+  text = json.dumps(out, indent=1)
+  print(text)
+  if args.out:
+    with open(args.out, "w") as f:
+      f.write(text + "\n")
 
 
 if __name__ == "__main__":

@@ -14,12 +14,12 @@ LAYERS = [
     ("simulator", ("anofjax.sim",)),
     ("sources", ("anofjax.sources",)),
     ("model core", ("anofjax.schedule", "anofjax.unet", "anofjax.diffusion")),
-    ("scoring", ("anofjax.scoring",)),
+    ("scoring", ("anofjax.scoring", "anofjax.alarms")),
     ("methods", ("anofjax.methods",)),
     ("inference", ("anofjax.checkpoint", "anofjax.inference")),
     ("experiment", ("anofjax.train", "anofjax.sharding", "anofjax.detectors", "anofjax.evaluation",
                     "anofjax.metrics", "anofjax.range_metrics", "anofjax.config_validation", "anofjax.experiment",
-                    "anofjax.online", "anofjax.online_eval", "anofjax.export", "anofjax.replay", "anofjax.compare")),
+                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay", "anofjax.compare")),
 ]
 
 

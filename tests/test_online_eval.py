@@ -21,6 +21,42 @@ def _stream(det: online.StreamingDetector, ep: dict) -> np.ndarray:
   return out
 
 
+def _tiny(length=8):
+  dims = {"force": 2, "state": 3, "cond": 1}
+  spec = diffusion.Spec(length=length, force_dim=2, state_dim=3, cond_dim=1, down_dims=(8, 16), time_embed_dim=16)
+  params = {"net": diffusion.init_params(spec, jax.random.PRNGKey(0)),
+            "scaler": {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)} for r, d in dims.items()}}
+  rng = np.random.default_rng(1)
+  ep = {"force": rng.uniform(-1, 1, (30, 2)).astype(np.float32), "state": rng.uniform(-1, 1, (30, 3)).astype(np.float32),
+        "cond": np.repeat(rng.uniform(-1, 1, (1, 1)), 30, 0).astype(np.float32)}
+  return spec, dims, params, ep
+
+
+def test_rolling_k_streamed_equals_the_mean_of_the_last_k_terms_computed_offline():
+  spec, dims, params, ep = _tiny()
+  term = scoring.make_rolling_term_fn(spec, (1, 10, 20, 30))
+  det = online.StreamingDetector(term, params, 8, dims, threshold=1.0, seed=5, rolling_k=4)
+  streamed = _stream(det, ep)
+  scorer = online_eval.make_episode_scorer(term, rolling=True)
+  terms = np.array([float(term(params, {"force": ep["force"][None, e - 7:e + 1], "state": ep["state"][None, e - 7:e + 1],
+                                        "cond": ep["cond"][None, e]}, jax.random.fold_in(jax.random.PRNGKey(5), e), e % 4)[0])
+                    for e in range(7, 30)])  # the window ending at e, at level e mod 4, one by one
+  offline = online_eval.episode_scores(scorer, params, ep, 8, jax.random.PRNGKey(5), batch=16, rolling_k=4)
+  assert np.isnan(streamed[:10]).all() and np.isnan(offline[:10]).all()  # L - 1 + K - 1 steps not ready
+  np.testing.assert_allclose(offline[10:], [terms[i - 3:i + 1].mean() for i in range(3, 23)], rtol=1e-5)
+  np.testing.assert_allclose(streamed, offline, rtol=1e-5, atol=1e-7)
+  assert det._step._cache_size() == 1  # j = i mod K is traced: one compiled step
+
+
+def test_rolling_k_of_one_level_is_the_full_score_of_that_level():
+  spec, dims, params, ep = _tiny()
+  full = _stream(online.StreamingDetector(scoring.make_parallel_score_fn(spec, (10,)), params, 8, dims,
+                                          threshold=1.0, seed=2), ep)
+  rolling = _stream(online.StreamingDetector(scoring.make_rolling_term_fn(spec, (10,)), params, 8, dims,
+                                             threshold=1.0, seed=2, rolling_k=1), ep)
+  np.testing.assert_allclose(rolling, full, rtol=1e-6)
+
+
 def test_batched_episode_scores_equal_the_streamed_scores():
   dims = {"force": 2, "state": 3, "cond": 1}
   spec = diffusion.Spec(length=8, force_dim=2, state_dim=3, cond_dim=1, down_dims=(8, 16), time_embed_dim=16)
@@ -123,3 +159,18 @@ def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrate
 def test_export_without_calibration_says_how_to_calibrate(tmp_path):
   with pytest.raises(FileNotFoundError, match="anofjax.online_eval"):
     online_eval.load_threshold(str(tmp_path))
+
+
+def test_alarm_rules_calibrated_for_more_false_alarms_sit_lower_and_alarm_at_least_as_often(calibrated):
+  _, workdir, first = calibrated
+  low, high = (online_eval.run(workdir, alarm_rules=("threshold", "persistence", "cusum"), target_per_h=t,
+                               progress=False) for t in (1.0, 500.0))
+  assert low["rules"] == first["rules"]  # tau of the first 3 runs, though every normal run was scored
+  for kind in ("threshold", "persistence", "cusum"):
+    a, b = low["alarm_rules"][kind], high["alarm_rules"][kind]
+    assert b["params"]["level"] < a["params"]["level"], kind
+    assert b["false_alarms"] >= a["false_alarms"] and b["detected"] >= a["detected"], kind
+    assert a["anomalous"] == 6 and a["normal_runs"] == 3
+  assert high["alarm_rules"]["persistence"]["params"]["k"] == 3
+  with pytest.raises(ValueError, match="unknown alarm rule"):
+    online_eval.run(workdir, alarm_rules=("ewma",), progress=False)

@@ -54,6 +54,37 @@ def test_a_peer_fits_saves_restores_scores_the_same_and_is_named_by_its_detector
   assert (tmp_path / "peer.pkl").exists()
 
 
+def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tmp_path):
+  """inference.load on a peer's workdir: a jitted fn (the library called on the host) that scores as
+  the library does, also vmapped and inside the streaming detector; a NaN window scores +inf."""
+  import jax
+
+  from anofjax import inference, online
+
+  rng = np.random.default_rng(2)
+  cfg = peer_config.get_config("task=socket,smoke")
+  cfg.unlock()
+  cfg.data.window = 8  # _windows' length
+  det = detectors.fit(cfg, str(tmp_path), {"train": _windows(rng, 200)}, progress=False)
+  w = _windows(rng, 12, shift=3.0).roles()
+  r = inference.load(str(tmp_path))
+  assert r.model_name == "KNN (window statistics)" and r.model is None and r.rolling_fn is None
+  want = det.score(w, "default", None)
+  np.testing.assert_allclose(jax.jit(r.fn)(r.params, w, jax.random.PRNGKey(0)), want, rtol=1e-5)
+  one = jax.vmap(lambda x: r.fn(r.params, jax.tree.map(lambda a: a[None], x), jax.random.PRNGKey(0))[0])
+  np.testing.assert_allclose(one(w), want, rtol=1e-5)
+  bad = {k: np.array(v) for k, v in w.items()}
+  bad["force"][3, 5, 0] = np.nan
+  assert np.isinf(np.asarray(r.fn(r.params, bad, jax.random.PRNGKey(0)))[3])
+  length = w["force"].shape[1]
+  stream = online.StreamingDetector(r.fn, r.params, length, r.dims, threshold=1e9)
+  for t in range(length):  # window 0's samples, one at a time: its score once the buffer is full
+    out = stream.feed(w["force"][0, t], w["state"][0, t], w["cond"][0])
+  np.testing.assert_allclose(out["score"][0], want[0], rtol=1e-5)
+  with pytest.raises(ValueError, match="no score settings"):
+    inference.load(str(tmp_path), timesteps=(1, 10))
+
+
 def test_an_unknown_peer_is_refused_naming_the_choices():
   with pytest.raises(ValueError, match="config.model.detector = 'LOF': choose one of"):
     peers.fit(dict(peers.DEFAULTS, detector="LOF"), _windows(np.random.default_rng(0), 10).roles(), 0)

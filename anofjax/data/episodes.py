@@ -100,6 +100,26 @@ def concatenate(recordings: list[dict], meta: dict) -> Episodes:
       meta=meta)
 
 
+def join(parts: list[Episodes]) -> Episodes:
+  """The episodes of `parts`, in order, as one Episodes. meta is the first part's, with the per-episode
+  "episodes" lists joined, per-kind counts ("kinds") summed and "seed" listing every part's seed."""
+  if not parts:
+    raise ValueError("nothing to join")
+  cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
+  offsets = np.cumsum([0] + [len(p.label) for p in parts[:-1]])
+  meta = dict(parts[0].meta)
+  if all("episodes" in p.meta for p in parts):
+    meta["episodes"] = [e for p in parts for e in p.meta["episodes"]]
+  if all("kinds" in p.meta for p in parts):
+    meta["kinds"] = {k: sum(p.meta["kinds"].get(k, 0) for p in parts) for p in parts for k in p.meta["kinds"]}
+  if "seed" in meta:
+    meta["seed"] = [p.meta.get("seed") for p in parts]
+  return Episodes(force=cat("force"), state=cat("state"), cond=cat("cond"), label=cat("label"),
+                  episode_ends=np.concatenate([p.episode_ends + o for p, o in zip(parts, offsets)]),
+                  episode_kind=cat("episode_kind"), meta=meta, anomaly_onset=cat("anomaly_onset"),
+                  anomaly_duration=cat("anomaly_duration"), anomaly_magnitude=cat("anomaly_magnitude"))
+
+
 def _fail(source: str, what: str) -> None:
   raise EpisodeFormatError(f"{source}: {what}")
 

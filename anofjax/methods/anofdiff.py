@@ -70,8 +70,10 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
                                      clip=score["iterative_clip"]),
       "paper": functools.partial(one_step, timesteps=scoring.PAPER_TIMESTEPS, error="norm"),
   }
+  terms = functools.partial(scoring.rolling_terms, spec, timesteps=tuple(score["timesteps"]), target=score["target"],
+                            dtype=score["score_dtype"], error=score["error"])
   return Model(name=NAMES[spec.diffuse],
                recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
                          length=length),
                init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,
-               score=dict(score, timesteps=list(score["timesteps"])))
+               score=dict(score, timesteps=list(score["timesteps"])), terms=terms, n_terms=len(score["timesteps"]))

@@ -43,6 +43,9 @@ class Model:
   scorers: {scorer name: (params, batch, key) -> [B] anomaly scores}; the first is the method's default.
   score: the score settings the scorers were built with (e.g. AnoF-Diff's K timesteps); not part of
     `recipe`, since they do not define the parameters. Empty for methods without any.
+  terms: where the default score is a mean over K terms (AnoF-Diff's noise levels), (params, batch,
+    key, j) -> [B], the j-th (mod K) term alone, for the streaming detector's rolling-K mode; else None.
+  n_terms: that K.
   """
 
   name: str
@@ -51,6 +54,8 @@ class Model:
   loss: LossFn
   scorers: dict[str, ScoreFn]
   score: dict = dataclasses.field(default_factory=dict)
+  terms: Callable | None = None
+  n_terms: int | None = None
 
 
 def all_channels(batch: Batch) -> jnp.ndarray:

@@ -2,7 +2,8 @@
 
 The cache is keyed by task, simulation version (data.sim_version), seed and episode counts, so another
 version or other sizes never serve stale data. Splits are generated from
-different seeds, so no episode is shared between them.
+different seeds, so no episode is shared between them. `load_stream` adds hours of back-to-back normal
+episodes (the online evaluation's long streams), from seeds of their own.
 """
 
 from __future__ import annotations
@@ -54,3 +55,45 @@ def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | Non
     out[split] = episodes_lib.load(path)
     out[split].meta["source"] = path
   return out
+
+
+# Seeds of the long normal streams: seed * 1000 + offset + block, apart from split_seed's 1..3.
+STREAM_OFFSETS = {"test": 100, "calibration": 500}
+STREAM_BLOCK = 50  # episodes simulated per block; a stream is whole blocks until it lasts `hours`
+
+
+def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, workers: int | None = None,
+                progress: bool = True, version: int = sim.DEFAULT, noise: float = 1.0,
+                block: int = STREAM_BLOCK) -> episodes_lib.Episodes:
+  """At least `hours` of normal episodes of a task, back to back, generated once and cached.
+
+  purpose: "test" (the stream false alarms are counted on) or "calibration" (a separate stream for
+    setting thresholds); their episodes come from different seeds, and from neither split's.
+  Blocks of `block` episodes are simulated until the total duration reaches `hours`, so a longer
+  stream of the same seed and block starts with the episodes of a shorter one.
+  """
+  from anofjax.sim import generate
+
+  if purpose not in STREAM_OFFSETS:
+    raise ValueError(f"stream purpose must be one of {tuple(STREAM_OFFSETS)}, got {purpose!r}")
+  if not 0 < hours <= 24:
+    raise ValueError(f"a normal stream of {hours} h: give 0 < hours <= 24")
+  version = generate.check_version(version)
+  noisy = "" if noise == 1.0 else f"-noise{noise:g}"
+  path = os.path.join(cache_dir(), "sim", f"{task}-v{version}{noisy}-seed{seed}-{purpose}-stream{hours:g}h-b{block}.npz")
+  if os.path.exists(path):
+    ep = episodes_lib.load(path)
+  else:
+    blocks, total = [], 0.0
+    while total < hours * 3600.0:
+      if len(blocks) >= 400:
+        raise RuntimeError(f"{task}: {hours} h of normal episodes needs more than {len(blocks)} blocks")
+      ep = generate.generate(task, block, 0, seed * 1000 + STREAM_OFFSETS[purpose] + len(blocks), workers, progress,
+                             version, noise)
+      blocks.append(ep)
+      total += len(ep.label) / float(ep.meta["rate_hz"])
+    ep = episodes_lib.join(blocks)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    episodes_lib.save(ep, path)
+  ep.meta["source"] = path
+  return ep

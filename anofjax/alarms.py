@@ -1,0 +1,243 @@
+"""Alarm rules on a stream of anomaly scores, and their calibration to a false-alarm rate per hour.
+
+A rule turns the score stream of each robot into alarms. Every rule has a statistic D_t that does not
+depend on its level, and alarms while D_t > level:
+
+| kind          | D_t                                             | alarm                                   |
+|---------------|-------------------------------------------------|-----------------------------------------|
+| `threshold`   | the score s_t                                   | s_t > level (Algorithm 1)               |
+| `persistence` | the k-th largest of the last n scores           | at least k of the last n above level    |
+| `cusum`       | S_t = max(0, S_{t-1} + s_t - ref), S_0 = 0      | S_t > level (one-sided CUSUM)           |
+| `hysteresis`  | the score s_t                                   | on above level, off again below `low`   |
+
+CUSUM with ref = the normal mean + a drift allowance is the Page-Hinkley test on a stream whose normal
+mean is known from calibration. Hysteresis alarms first where `threshold` does; it only merges the
+alarm flicker that follows into one alarm.
+
+A step whose window is not full yet (`ready` False) neither alarms nor changes the state; a
+non-finite score always alarms (bad data stops the robot) and leaves the statistic as it was.
+
+`step` is the one implementation: the streaming detector calls it on [S] streams inside its jitted
+step, `run` scans it over an episode's [T] scores, so offline evaluation alarms exactly as the robot.
+`calibrate` sets the level for a target rate of false alarms per hour of normal operation from the
+per-run maxima of D on normal calibration runs: a run alarms iff its maximum exceeds the level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+KINDS = ("threshold", "persistence", "cusum", "hysteresis")
+FITS = ("gumbel", "loggumbel", "empirical")
+
+
+@dataclasses.dataclass(frozen=True)
+class Rule:
+  """An alarm rule (see the module docstring). level: the alarm level of D (tau; CUSUM's h); k, n:
+  persistence's k of n; ref: CUSUM's reference; low: hysteresis' re-arm level (<= level)."""
+
+  kind: str = "threshold"
+  level: float = float("inf")
+  k: int = 1
+  n: int = 1
+  ref: float = 0.0
+  low: float | None = None
+
+  def __post_init__(self):
+    if self.kind not in KINDS:
+      raise ValueError(f"alarm rule kind must be one of {KINDS}, got {self.kind!r}")
+    if not (int(self.n) == self.n and int(self.k) == self.k and 1 <= self.k <= self.n):
+      raise ValueError(f"persistence needs integers 1 <= k <= n (k of the last n scores), got k={self.k}, "
+                       f"n={self.n}")
+    if self.kind != "persistence" and (self.k, self.n) != (1, 1):
+      raise ValueError(f"k and n belong to the persistence rule, not {self.kind!r}")
+    if not np.isfinite(self.ref):
+      raise ValueError(f"CUSUM's ref must be finite, got {self.ref}")
+    if self.kind == "hysteresis" and (self.low is None or not self.low <= self.level):
+      raise ValueError(f"hysteresis needs low <= level (the re-arm level), got low={self.low}, "
+                       f"level={self.level}")
+
+  def describe(self) -> str:
+    if self.kind == "persistence":
+      return f"{self.k} of {self.n} scores > {self.level:.4g}"
+    if self.kind == "cusum":
+      return f"CUSUM of (score - {self.ref:.4g}) > {self.level:.4g}"
+    if self.kind == "hysteresis":
+      return f"score > {self.level:.4g}, re-armed below {self.low:.4g}"
+    return f"score > {self.level:.4g}"
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+
+def init(rule: Rule, n_streams: int) -> dict:
+  """The state of S streams before their first score: {"recent" [S, n], "cusum" [S], "on" [S]}."""
+  return dict(recent=jnp.full((n_streams, rule.n), -jnp.inf, jnp.float32),
+              cusum=jnp.zeros((n_streams,), jnp.float32), on=jnp.zeros((n_streams,), bool))
+
+
+def step(rule: Rule, state: dict, score, ready) -> tuple[dict, jnp.ndarray, jnp.ndarray]:
+  """One new score per stream: score [S], ready [S] -> (state, alarm [S] bool, D [S]). Pure."""
+  score = jnp.asarray(score, jnp.float32)
+  ok = jnp.asarray(ready, bool) & jnp.isfinite(score)
+  bad = jnp.asarray(ready, bool) & ~jnp.isfinite(score)
+  s = jnp.where(ok, score, 0.0)
+  recent = jnp.where(ok[:, None], jnp.concatenate([state["recent"][:, 1:], s[:, None]], 1), state["recent"])
+  cusum = jnp.where(ok, jnp.maximum(0.0, state["cusum"] + s - rule.ref), state["cusum"])
+  if rule.kind == "persistence":
+    stat = -jnp.sort(-recent, axis=1)[:, rule.k - 1]
+  elif rule.kind == "cusum":
+    stat = cusum
+  else:
+    stat = s
+  if rule.kind == "hysteresis":
+    on = jnp.where(ok, (s > rule.level) | (state["on"] & (s >= rule.low)), state["on"])
+    alarm = ok & on
+  else:
+    on = state["on"]
+    alarm = ok & (stat > rule.level)
+  stat = jnp.where(ok, stat, jnp.where(bad, jnp.inf, -jnp.inf))
+  return dict(recent=recent, cusum=cusum, on=on), alarm | bad, stat
+
+
+def run(rule: Rule, scores, ready=None) -> tuple[np.ndarray, np.ndarray]:
+  """(alarm [T] bool, D [T]) of one episode's scores [T] (or [T, S] for S episodes of equal length);
+  ready: [T] (or [T, S]) bool, default: every finite score and every non-finite one after the first
+  finite score (leading NaN are the steps before the first full window)."""
+  scores = np.asarray(scores, np.float32)
+  one = scores.ndim == 1
+  scores = scores[:, None] if one else scores
+  if ready is None:
+    ready = np.cumsum(np.isfinite(scores), axis=0) > 0
+  ready = np.asarray(ready, bool).reshape(scores.shape)
+  alarm, stat = _scan(rule, jnp.asarray(scores), jnp.asarray(ready))
+  alarm, stat = np.asarray(alarm), np.asarray(stat)
+  return (alarm[:, 0], stat[:, 0]) if one else (alarm, stat)
+
+
+def _scan(rule: Rule, scores, ready):
+  return _scanner(rule.kind, rule.k, rule.n)(scores, ready, jnp.float32(rule.level), jnp.float32(rule.ref),
+                                              jnp.float32(rule.level if rule.low is None else rule.low))
+
+
+_SCANNERS: dict = {}
+
+
+def _scanner(kind: str, k: int, n: int):
+  """A jitted scan of `step` for one (kind, k, n); level, ref and low are traced, so sweeping a level
+  compiles once."""
+  key = (kind, k, n)
+  if key not in _SCANNERS:
+    def scan(scores, ready, level, ref, low):
+      rule = _Traced(kind, level, k, n, ref, low)
+      body = lambda st, x: (lambda out: (out[0], out[1:]))(step(rule, st, x[0], x[1]))
+      _, (alarm, stat) = jax.lax.scan(body, init(rule, scores.shape[1]), (scores, ready))
+      return alarm, stat
+    _SCANNERS[key] = jax.jit(scan)
+  return _SCANNERS[key]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Traced:
+  """A Rule whose level, ref and low are traced arrays (no validation: the Rule was validated)."""
+
+  kind: str
+  level: jnp.ndarray
+  k: int
+  n: int
+  ref: jnp.ndarray
+  low: jnp.ndarray
+
+
+def run_many(rule: Rule, runs: list, bucket: int = 256) -> list[tuple[np.ndarray, np.ndarray]]:
+  """[(alarm [T_i], D [T_i])] of runs of any lengths, in one scan: padded with not-ready steps to a
+  common length (a multiple of `bucket`, so that runs of other lengths rarely compile again)."""
+  if not runs:
+    return []
+  runs = [np.asarray(r, np.float32) for r in runs]
+  t = -(-max(len(r) for r in runs) // bucket) * bucket
+  scores = np.full((t, len(runs)), np.nan, np.float32)
+  ready = np.zeros((t, len(runs)), bool)
+  for j, r in enumerate(runs):
+    scores[:len(r), j] = r
+    ready[:len(r), j] = np.cumsum(np.isfinite(r)) > 0
+  alarm, stat = run(rule, scores, ready)
+  return [(alarm[:len(r), j], stat[:len(r), j]) for j, r in enumerate(runs)]
+
+
+def run_maxima(rule: Rule, runs: list) -> np.ndarray:
+  """[R] maximum of D over each normal run's scores [T_i] (runs that never got ready: -inf)."""
+  return np.array([np.max(d, initial=-np.inf) for _, d in run_many(rule, runs)])
+
+
+def per_run_probability(target_per_h: float, durations_s) -> float:
+  """The chance that one run of the mean duration alarms, for `target_per_h` false alarms per hour."""
+  if not target_per_h > 0:
+    raise ValueError(f"target false alarms per hour must be > 0, got {target_per_h}")
+  p = target_per_h * float(np.mean(durations_s)) / 3600.0
+  if not p < 1:
+    raise ValueError(f"{target_per_h} false alarms per hour is at least one per run of "
+                     f"{np.mean(durations_s):.1f} s: no level is needed")
+  return p
+
+
+def level_for(maxima, p: float, fit: str = "gumbel") -> float:
+  """The level that a run's maximum of D exceeds with probability p.
+
+  "gumbel": a Gumbel fit of the maxima (the limit law of maxima of light-tailed scores);
+  "loggumbel": a Gumbel fit of their logarithm (all maxima > 0), i.e. a Frechet-like heavy tail, which
+  extrapolates to a higher, safer level; "empirical": their (1 - p) quantile, which cannot go beyond
+  the largest maximum (with R runs, rates below about 1 / R per run are out of its reach).
+  """
+  from scipy import stats
+
+  m = np.asarray(maxima, np.float64)
+  m = m[np.isfinite(m)]
+  if len(m) < 3:
+    raise ValueError(f"{len(m)} normal runs with scores: calibrating a rate needs at least 3 (better 20+)")
+  if fit == "empirical":
+    return float(np.quantile(m, 1.0 - p))
+  if fit not in FITS:
+    raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
+  log = fit == "loggumbel"
+  if log and not (m > 0).all():
+    raise ValueError("the loggumbel fit needs positive maxima; use fit='gumbel'")
+  x = np.log(m) if log else m
+  if np.ptp(x) == 0:
+    return float(m[0])
+  loc, scale = stats.gumbel_r.fit(x)
+  q = float(stats.gumbel_r.ppf(1.0 - p, loc, scale))
+  return float(np.exp(q)) if log else q
+
+
+def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,
+              n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9) -> Rule:
+  """The Rule of `kind` whose level a normal run of the mean duration exceeds with the chance of
+  `target_per_h` false alarms per hour (`level_for` on the runs' maxima of D).
+
+  runs: the scores [T_i] of normal calibration runs (NaN before the first full window; any other
+    non-finite score is a ValueError: bad calibration data, see online.calibrate).
+  ref_quantile: CUSUM's ref, a quantile of the normal scores (scores above it accumulate);
+  low_quantile: hysteresis' re-arm level, a quantile of the normal scores (at most the level).
+  """
+  runs = [np.asarray(r, np.float64) for r in runs]
+  for i, r in enumerate(runs):
+    started = np.cumsum(np.isfinite(r)) > 0
+    if (~np.isfinite(r) & started).any():
+      raise ValueError(f"normal calibration run {i} has non-finite scores after its first full window: "
+                       "bad samples in a calibration run; a threshold calibrated on them means nothing")
+  finite = np.concatenate([r[np.isfinite(r)] for r in runs]) if runs else np.zeros(0)
+  if finite.size == 0:
+    raise ValueError("no calibration scores")
+  p = per_run_probability(target_per_h, [len(r) / rate_hz for r in runs])
+  base = dict(k=k, n=n) if kind == "persistence" else {}
+  ref = float(np.quantile(finite, ref_quantile)) if kind == "cusum" else 0.0
+  probe = Rule(kind if kind != "hysteresis" else "threshold", ref=ref, **base)
+  level = level_for(run_maxima(probe, runs), p, fit)
+  if kind == "hysteresis":
+    return Rule("hysteresis", level, low=min(level, float(np.quantile(finite, low_quantile))))
+  return Rule(kind, level, ref=ref, **base)

@@ -1,0 +1,150 @@
+"""Online evaluation over hours: alarm rules calibrated for a false-alarm rate per hour, counted on a
+long normal stream, and the AMOC curve of each rule.
+
+python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=1] [--rolling]
+    [--rules=threshold,persistence,cusum,hysteresis] [--fit=gumbel] [--calibration_minutes=10]
+
+1. Calibrate: every normal episode of the calibration split and a separate calibration stream of
+   `--calibration_minutes` of normal operation; each rule's level from the per-run maxima of its
+   statistic for `--target_per_h` false alarms per hour (anofjax.alarms.calibrate).
+2. Count: stream `--hours` of back-to-back normal episodes (anofjax.sim.dataset.load_stream, seeds of
+   their own) and the test split's anomalous episodes; false alarms are alarm onsets in the normal
+   stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
+3. AMOC: each rule's level swept over a grid; false alarms per hour against the median delay.
+4. Write workdir/online_long-{full,rolling}.json; the scores are kept in workdir/online_scores/ (resumable: a killed
+   run scores only the episodes it had not scored).
+
+Scores are those of the streaming detector, in batches (online_eval.episode_scores, tested equal):
+the full K-level score per sample, or with --rolling the rolling-K score (one level per sample).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import jax
+import ml_collections
+import numpy as np
+from absl import flags
+
+from anofjax import alarms, cli, inference, online_eval
+
+RESULT_FILE = "online_long-{mode}.json"  # mode: "full" or "rolling"
+SCORES_DIR = "online_scores"
+
+
+def cached_scores(path: str, episodes, score_of, progress: bool = True, every: int = 20) -> list[np.ndarray]:
+  """[score [T_i]] of every episode of `episodes`, from `path` (.npz) as far as it holds them; the
+  rest scored with score_of(episode dict) and saved every `every` episodes. The file records which
+  episodes it scored (a hash of their samples): a file of other episodes is scored afresh."""
+  h = hashlib.sha1(np.asarray(episodes.episode_ends).tobytes())
+  for a in (episodes.force, episodes.state, episodes.cond):
+    h.update(np.ascontiguousarray(a).tobytes())
+  source = h.hexdigest()
+  done = []
+  if os.path.exists(path):
+    with np.load(path) as z:
+      if str(z["source"]) == source:
+        flat, ends = z["scores"], z["ends"]
+        done = np.split(flat, ends[:-1]) if len(ends) else []
+  n = episodes.num_episodes
+  for i in range(len(done), n):
+    if progress:
+      print(f"\rscoring {os.path.basename(path)}: episode {i + 1}/{n}", end="", flush=True)
+    done.append(score_of(episodes.episode(i)))
+    if (i + 1) % every == 0 or i + 1 == n:
+      tmp = path + ".tmp.npz"
+      np.savez(tmp, scores=np.concatenate(done), ends=np.cumsum([len(d) for d in done]), source=np.array(source))
+      os.replace(tmp, path)
+  if progress and len(done) and n:
+    print()
+  return done[:n]
+
+
+def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
+        rolling: bool = False, calibration_minutes: float = 10.0, k: int = 3, n: int = 5,
+        ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
+        progress: bool = True, stream_block: int | None = None, **score) -> dict:
+  """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE.json's content.
+  stream_block: episodes per simulated block of the streams (default sim.dataset.STREAM_BLOCK)."""
+  from anofjax import sources  # the edge that reads episodes
+  from anofjax.sim import dataset as sim_dataset
+
+  restored = inference.load(workdir, **score)
+  dc = ml_collections.ConfigDict(restored.meta["config"]["data"])
+  if dc.source != "sim":
+    raise ValueError(f"{workdir}: data.source={dc.source!r}; long normal streams are simulated (data.source='sim')")
+  if rolling and restored.rolling_fn is None:
+    raise ValueError(f"{workdir}: method {restored.model_name!r} has no rolling-K score (its score is not a mean "
+                     "over noise levels); run without --rolling")
+  bad = [kd for kd in kinds if kd not in alarms.KINDS]
+  if bad:
+    raise ValueError(f"unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
+  length = restored.length
+  fn = restored.rolling_fn if rolling else restored.fn
+  scorer = online_eval.make_episode_scorer(fn, rolling=rolling)
+  key = jax.random.PRNGKey(seed)
+  score_of = lambda ep: online_eval.episode_scores(scorer, restored.params, ep, length, key, batch,
+                                                    restored.rolling_k if rolling else None)
+  settings = dict(scorer=restored.name, score=restored.score, rolling=rolling, seed=seed, step=restored.step)
+  tag = hashlib.sha1(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:10]
+  folder = os.path.join(workdir, SCORES_DIR)
+  os.makedirs(folder, exist_ok=True)
+  cached = lambda name, eps: cached_scores(os.path.join(folder, f"{name}-{tag}.npz"), eps, score_of, progress)
+
+  eps = sources.load_episodes(dc, progress=progress)
+  common = dict(seed=dc.seed, workers=dc.workers or None, progress=progress, version=sources.sim_version(dc),
+                noise=float(dc.get("sim_noise", 1.0)), block=stream_block or sim_dataset.STREAM_BLOCK)
+  cal_eps = eps["calibration"].select(np.flatnonzero(eps["calibration"].episode_kind == "normal"))
+  cal = cached("calibration", cal_eps)
+  if calibration_minutes > 0:
+    cal += cached(f"calibration-stream{calibration_minutes:g}min",
+                  sim_dataset.load_stream(dc.task, calibration_minutes / 60.0, "calibration", **common))
+  test = eps["test"]
+  anom = test.select(np.flatnonzero(test.episode_kind != "normal"))
+  stream = sim_dataset.load_stream(dc.task, hours, "test", **common)
+  scores = cached("anomalous", anom) + cached(f"stream{hours:g}h", stream)
+  labels = [anom.episode(i)["label"] for i in range(anom.num_episodes)] + \
+           [np.zeros(int(e - s), bool) for s, e in zip(stream.episode_starts, stream.episode_ends)]
+  rate = float(test.meta["rate_hz"])
+
+  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, target_per_h=target_per_h,
+                fit=fit, rate_hz=rate, calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
+  result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
+                                          low_quantile, sweep=True)
+  with open(os.path.join(workdir, RESULT_FILE.format(mode="rolling" if rolling else "full")), "w") as f:
+    json.dump(result, f, indent=1)
+  return result
+
+
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_string("workdir", None, "trained workdir of a simulated task", required=True, flag_values=fv)
+  flags.DEFINE_float("hours", 1.0, "hours of normal operation false alarms are counted on", flag_values=fv)
+  flags.DEFINE_float("target_per_h", 1.0, "false alarms per hour each rule is calibrated for", flag_values=fv)
+  flags.DEFINE_list("rules", list(alarms.KINDS), f"alarm rules, of {alarms.KINDS}", flag_values=fv)
+  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the per-run maxima give the level", flag_values=fv)
+  flags.DEFINE_bool("rolling", False, "the rolling-K score (one noise level per sample)", flag_values=fv)
+  flags.DEFINE_float("calibration_minutes", 10.0, "minutes of a separate normal calibration stream (0: the "
+                     "calibration split's normal episodes only)", flag_values=fv)
+  flags.DEFINE_integer("k", 3, "persistence: alarm when k of the last n scores exceed the level", flag_values=fv)
+  flags.DEFINE_integer("n", 5, "persistence: the last n scores", flag_values=fv)
+  flags.DEFINE_float("ref_quantile", 0.95, "CUSUM's reference: this quantile of normal scores", flag_values=fv)
+  flags.DEFINE_float("low_quantile", 0.9, "hysteresis' re-arm level: this quantile of normal scores", flag_values=fv)
+  flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
+  cli.define_score_settings(fv)
+
+
+def main(argv=None) -> None:
+  fv = cli.parse(_define, argv, "python -m anofjax.online_long", __doc__)
+  r = run(fv.workdir, fv.hours, fv.target_per_h, tuple(fv.rules), fv.fit, fv.rolling, fv.calibration_minutes, fv.k,
+          fv.n, fv.ref_quantile, fv.low_quantile, fv.seed, **cli.score_settings(fv))
+  for kd, o in r["rules"].items():
+    print(f"{kd:12s} {o['rule']:45s} false alarms {o['false_alarms']} in {o['hours_normal']:.2f} h "
+          f"({o['false_alarms_per_h']:.2f}/h), detected {o['detected']}/{o['anomalous']}, median delay "
+          f"{o['median_delay_s']} s, stopped before onset {o['stopped_before_onset']}")
+
+
+if __name__ == "__main__":
+  main()

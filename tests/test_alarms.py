@@ -1,0 +1,129 @@
+"""Alarm rules on synthetic score streams with known answers (a step, a ramp, a single spike, noise
+only), the streaming detector alarming as the offline scan does, and calibration to a false-alarm rate
+per hour: its rate on fresh normal streams is the target's, counted."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anofjax import alarms, online
+
+L = 4  # not-ready steps (NaN) before the first full window: L - 1
+LEAD = np.full(L - 1, np.nan)
+
+
+def _first(rule, scores):
+  a, _ = alarms.run(rule, np.r_[LEAD, scores])
+  hit = np.flatnonzero(a)
+  return int(hit[0]) - (L - 1) if len(hit) else None
+
+
+def test_single_spike_alarms_threshold_and_hysteresis_only_once_and_not_persistence_or_a_small_cusum():
+  s = np.r_[np.zeros(20), 3.0, np.zeros(20)]
+  a, _ = alarms.run(alarms.Rule("threshold", 1.0), np.r_[LEAD, s])
+  assert np.flatnonzero(a).tolist() == [20 + L - 1]
+  assert _first(alarms.Rule("hysteresis", 1.0, low=0.5), s) == 20
+  assert _first(alarms.Rule("persistence", 1.0, k=2, n=5), s) is None
+  assert _first(alarms.Rule("cusum", 4.0, ref=0.5), s) is None  # one spike accumulates 2.5 < h
+
+
+def test_step_cusum_alarms_after_h_over_the_excess_and_persistence_after_k():
+  s = np.r_[np.zeros(30), np.full(30, 2.0)]
+  # S rises by 2 - 0.5 = 1.5 per step after the step at 30: 1.5, 3.0, 4.5 > h = 4 on the third
+  assert _first(alarms.Rule("cusum", 4.0, ref=0.5), s) == 32
+  assert _first(alarms.Rule("persistence", 1.0, k=3, n=5), s) == 32
+  assert _first(alarms.Rule("threshold", 1.0), s) == 30
+
+
+def test_ramp_alarms_where_it_crosses_the_level():
+  s = np.linspace(0, 1, 101)  # s_t = t / 100
+  assert _first(alarms.Rule("threshold", 0.505), s) == 51
+  assert _first(alarms.Rule("persistence", 0.505, k=3, n=4), s) == 53
+  # CUSUM of (t/100 - 0.5): sum_{t=51}^{T} (t - 50) / 100 = m (m + 1) / 200 > 1.0 first at m = 14
+  assert _first(alarms.Rule("cusum", 1.0, ref=0.5), s) == 64
+
+
+def test_hysteresis_merges_flicker_into_one_alarm_that_threshold_counts_many_times():
+  s = np.r_[np.zeros(5), np.tile([1.2, 0.9], 10), np.zeros(5)]
+  rises = lambda a: int((a & ~np.r_[False, a[:-1]]).sum())
+  thr, _ = alarms.run(alarms.Rule("threshold", 1.0), s)
+  hys, _ = alarms.run(alarms.Rule("hysteresis", 1.0, low=0.8), s)
+  assert rises(thr) == 10 and rises(hys) == 1
+  assert hys[5:25].all() and not hys[25:].any()
+
+
+def test_not_ready_steps_never_alarm_and_a_nonfinite_score_always_does_without_moving_the_statistic():
+  s = np.r_[LEAD, 1.0, 1.0, np.nan, 1.0, np.inf, 1.0]
+  ready = np.r_[np.zeros(L - 1, bool), np.ones(6, bool)]
+  a, d = alarms.run(alarms.Rule("cusum", 10.0, ref=0.5), s, ready)
+  assert a.tolist() == [False] * (L - 1) + [False, False, True, False, True, False]
+  np.testing.assert_allclose(d[L - 1:][[0, 1, 3, 5]], [0.5, 1.0, 1.5, 2.0])  # NaN/inf skipped
+
+
+def test_noise_only_never_alarms_below_its_range_and_always_above_it():
+  s = np.random.default_rng(0).uniform(0, 1, 500)
+  for rule in (alarms.Rule("threshold", 1.0), alarms.Rule("persistence", 1.0, k=2, n=3),
+               alarms.Rule("hysteresis", 1.0, low=0.5), alarms.Rule("cusum", 1.0, ref=1.0)):
+    assert _first(rule, s) is None, rule
+  assert _first(alarms.Rule("cusum", 5.0, ref=0.0), s) < 20  # ref below the noise: it accumulates
+
+
+def test_rules_run_on_many_streams_at_once_like_one_at_a_time():
+  rng = np.random.default_rng(1)
+  s = rng.exponential(1.0, (200, 5))
+  for rule in (alarms.Rule("persistence", 2.0, k=2, n=4), alarms.Rule("cusum", 3.0, ref=1.2),
+               alarms.Rule("hysteresis", 3.0, low=1.5)):
+    many, stat = alarms.run(rule, s)
+    for j in range(5):
+      one, one_stat = alarms.run(rule, s[:, j])
+      np.testing.assert_array_equal(many[:, j], one)
+      np.testing.assert_allclose(stat[:, j], one_stat, rtol=1e-6)
+
+
+def test_the_streaming_detector_alarms_exactly_as_the_offline_scan():
+  rng = np.random.default_rng(2)
+  force = np.r_[rng.uniform(0, 1, 30), rng.uniform(1.5, 3, 10), rng.uniform(0, 1, 20)]
+  rule = alarms.Rule("cusum", 2.0, ref=1.0)
+  det = online.StreamingDetector(lambda p, w, k: jnp.abs(w["force"][:, -1, 0]), {}, L, {"force": 1, "state": 0,
+                                 "cond": 0}, rule=rule)
+  streamed = np.array([det.feed([f], np.zeros(0), np.zeros(0))["alarm"][0] for f in force])
+  offline, _ = alarms.run(rule, np.where(np.arange(len(force)) >= L - 1, force, np.nan))
+  np.testing.assert_array_equal(streamed, offline)
+  assert streamed.any() and det._step._cache_size() == 1
+  det.reset()  # a new episode starts from S = 0
+  assert float(det.alarm_state["rule"]["cusum"][0]) == 0.0
+
+
+def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
+  """iid normal scores, runs of 6 s at 100 Hz, levels fitted on 1,000 runs for 5 false alarms per hour,
+  counted on 6,000 fresh runs (10 h): the empirical quantile reaches the target, the Gumbel fit is
+  conservative on these light-tailed maxima and the log-Gumbel fit more so."""
+  rng = np.random.default_rng(3)
+  cal = list(rng.standard_normal((1000, 600)))
+  fresh = rng.standard_normal((600, 6000))  # [T, runs]
+  for kind, kw in (("threshold", {}), ("persistence", dict(k=2, n=3)), ("cusum", {})):
+    per_h = {}
+    for fit in alarms.FITS:
+      a, _ = alarms.run(alarms.calibrate(kind, cal, 100.0, 5.0, fit=fit, **kw), fresh)
+      per_h[fit] = a.any(axis=0).sum() / 10.0
+    assert 2.5 < per_h["empirical"] < 10.0, (kind, per_h)
+    assert per_h["loggumbel"] <= per_h["gumbel"] <= per_h["empirical"] and per_h["gumbel"] > 0.5, (kind, per_h)
+
+
+def test_calibration_and_rules_refuse_what_has_no_answer():
+  with pytest.raises(ValueError, match="k of the last n"):
+    alarms.Rule("persistence", 1.0, k=4, n=3)
+  with pytest.raises(ValueError, match="low <= level"):
+    alarms.Rule("hysteresis", 1.0, low=2.0)
+  with pytest.raises(ValueError, match="kind must be one of"):
+    alarms.Rule("ewma", 1.0)
+  runs = [np.r_[LEAD, np.ones(20)], np.r_[LEAD, 1.0, np.nan, np.ones(18)], np.r_[LEAD, np.ones(20)]]
+  with pytest.raises(ValueError, match="run 1 has non-finite scores"):
+    alarms.calibrate("threshold", runs, 100.0, 1.0)
+  with pytest.raises(ValueError, match="at least one per run"):
+    alarms.calibrate("threshold", [np.ones(100)] * 3, 100.0, 3600.0)
+  with pytest.raises(ValueError, match="needs at least 3"):
+    alarms.level_for([1.0, 2.0], 0.01)
+  with pytest.raises(ValueError, match="a threshold .* or an alarm rule"):
+    online.StreamingDetector(lambda p, w, k: w["force"][:, -1, 0], {}, L, {"force": 1, "state": 0, "cond": 0},
+                             threshold=1.0, rule=alarms.Rule("threshold", 1.0))
