@@ -189,8 +189,8 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   """The level that a run's maximum of D exceeds with probability p.
 
   "gumbel": a Gumbel fit of the maxima (the limit law of maxima of light-tailed scores);
-  "loggumbel": a Gumbel fit of their logarithm (all maxima > 0), i.e. a Frechet-like heavy tail, which
-  extrapolates to a higher, safer level; "empirical": their (1 - p) quantile, which cannot go beyond
+  "loggumbel": a Gumbel fit of the logarithm of the positive maxima (p scaled by their share), i.e. a
+  Frechet-like heavy tail, which extrapolates to a higher level on heavy-tailed maxima; "empirical": their (1 - p) quantile, which cannot go beyond
   the largest maximum (with R runs, rates below about 1 / R per run are out of its reach).
   """
   from scipy import stats
@@ -204,8 +204,13 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   if fit not in FITS:
     raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
   log = fit == "loggumbel"
-  if log and not (m > 0).all():
-    raise ValueError("the loggumbel fit needs positive maxima; use fit='gumbel'")
+  if log:  # runs whose maximum is <= 0 (a CUSUM that never left 0) never alarm at a level > 0
+    frac = float((m > 0).mean())
+    if frac <= p:
+      return 0.0
+    m, p = m[m > 0], p / frac
+    if len(m) < 3:
+      raise ValueError(f"{len(m)} normal runs with a positive maximum: the loggumbel fit needs at least 3")
   x = np.log(m) if log else m
   if np.ptp(x) == 0:
     return float(m[0])

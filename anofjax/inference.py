@@ -110,8 +110,9 @@ def _load_fitted(workdir: str, path: str, scorer: str | None, score: dict) -> Sc
 
   def host(force, state, cond):
     lead = force.shape[:-2]
-    batch = {"force": force.reshape((-1,) + force.shape[-2:]), "state": state.reshape((-1,) + state.shape[-2:]),
-             "cond": cond.reshape((-1, cond.shape[-1]))}
+    n = int(np.prod(lead))  # not -1: a task without a condition has cond [..., 0]
+    batch = {"force": force.reshape((n,) + force.shape[-2:]), "state": state.reshape((n,) + state.shape[-2:]),
+             "cond": cond.reshape((n, cond.shape[-1]))}
     return np.asarray(m.score(fitted, batch), np.float32).reshape(lead)
 
   def scaled(net, batch, key_):

@@ -111,12 +111,14 @@ def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], tau
   return out
 
 
-def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float) -> dict:
+def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None) -> dict:
   """The issue's summary of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
 
-  false_alarms: alarm onsets in normal episodes and before the onset of anomalous ones' (counted over
-  the normal episodes' hours); detected: an alarm at or after the onset; stopped_before_onset: the
-  first alarm came before it (a robot that stops at its first alarm stopped a still-normal run).
+  false_alarms: alarm onsets in normal episodes (a monitor that keeps watching), per hour of them;
+  false_stops: normal episodes with an alarm (a robot that stops at its first alarm, Algorithm 1,
+  stops each at most once: the rate alarms.calibrate targets); detected: an alarm at or after the
+  onset; stopped_before_onset: the first alarm came before it (a still-normal run stopped).
+  kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind {kind: [detected, n]}.
   """
   per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(alarms.run_many(rule, scores), labels)]
   s = online.summarize(per)
@@ -124,12 +126,21 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float) -> d
   norm = [e for e in per if not e["anomalous"]]
   hours = sum(e["duration_s"] for e in norm) / 3600.0
   fa = sum(e["false_alarms"] for e in norm)
+  by_kind = {}
+  if kinds is not None:
+    for e, kd in zip(per, kinds):
+      if e["anomalous"]:
+        hit = by_kind.setdefault(str(kd), [0, 0])
+        hit[0] += int(e["detected"])
+        hit[1] += 1
+  stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
-              false_alarms_per_h=fa / hours if hours else None,
-              normal_runs_with_alarm=int(sum(e["false_alarms"] > 0 for e in norm)), normal_runs=len(norm),
+              false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
+              false_stops_per_h=stops / hours if hours else None, normal_runs_with_alarm=stops, normal_runs=len(norm),
               detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
               median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
-              stopped_before_onset=int(sum(e["early"] for e in anom)))
+              stopped_before_onset=int(sum(e["early"] for e in anom)),
+              **({"detected_by_kind": by_kind} if kinds is not None else {}))
 
 
 def sweep_levels(maxima: np.ndarray, n: int = 24) -> np.ndarray:
@@ -141,23 +152,24 @@ def sweep_levels(maxima: np.ndarray, n: int = 24) -> np.ndarray:
 
 
 def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) -> list[dict]:
-  """[{level, false_alarms_per_h, median_delay_s, detected, stopped_before_onset}] with the rule's
-  level replaced by each of `levels`."""
+  """[{level, false_alarms_per_h, false_stops_per_h, median_delay_s, detected, stopped_before_onset}]
+  with the rule's level replaced by each of `levels`."""
   out = []
   for lv in levels:
     r = dataclasses.replace(rule, level=float(lv), low=None if rule.low is None else min(rule.low, float(lv)))
     o = outcomes(r, scores, labels, rate_hz)
-    out.append(dict(level=float(lv), **{k: o[k] for k in ("false_alarms_per_h", "median_delay_s", "detected",
-                                                         "anomalous", "stopped_before_onset")}))
+    out.append(dict(level=float(lv), **{k: o[k] for k in ("false_alarms_per_h", "false_stops_per_h", "median_delay_s",
+                                                         "detected", "anomalous", "stopped_before_onset")}))
   return out
 
 
 def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
                target_per_h: float = 1.0, fit: str = "gumbel", k: int = 3, n: int = 5, ref_quantile: float = 0.95,
-               low_quantile: float = 0.9, sweep: bool = False) -> dict:
+               low_quantile: float = 0.9, sweep: bool = False, episode_kinds=None) -> dict:
   """{kind: params, target_per_h, outcomes (see `outcomes`)[, amoc]}: each alarm rule calibrated on the
   normal runs' scores `cal_scores` for `target_per_h` false alarms per hour (alarms.calibrate), then run
-  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve."""
+  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve; episode_kinds: see
+  `outcomes`."""
   out = {}
   for kind in kinds:
     if kind not in alarms.KINDS:
@@ -166,7 +178,7 @@ def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kin
                             **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
                             low_quantile=low_quantile)
     out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit,
-                     **outcomes(rule, scores, labels, rate_hz))
+                     **outcomes(rule, scores, labels, rate_hz, episode_kinds))
     if sweep:
       probe = alarms.Rule("threshold") if kind == "hysteresis" else rule
       out[kind]["amoc"] = amoc(rule, sweep_levels(alarms.run_maxima(probe, cal_scores)), scores, labels, rate_hz)
@@ -220,7 +232,7 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
                 rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], length))
   if alarm_rules:
     result["alarm_rules"] = rate_rules(cal, test_scores, labels, float(test.meta["rate_hz"]), tuple(alarm_rules),
-                                       target_per_h, fit)
+                                       target_per_h, fit, episode_kinds=test.episode_kind)
   with open(os.path.join(workdir, inference.THRESHOLD_FILE), "w") as f:
     json.dump(result, f, indent=1)
   return result

@@ -11,7 +11,7 @@ python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=
    their own) and the test split's anomalous episodes; false alarms are alarm onsets in the normal
    stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
 3. AMOC: each rule's level swept over a grid; false alarms per hour against the median delay.
-4. Write workdir/online_long-{full,rolling}.json; the scores are kept in workdir/online_scores/ (resumable: a killed
+4. Write workdir/online_long-{full,rolling}-FIT.json; the scores are kept in workdir/online_scores/ (resumable: a killed
    run scores only the episodes it had not scored).
 
 Scores are those of the streaming detector, in batches (online_eval.episode_scores, tested equal):
@@ -28,10 +28,11 @@ import jax
 import ml_collections
 import numpy as np
 from absl import flags
+from sklearn import metrics
 
 from anofjax import alarms, cli, inference, online_eval
 
-RESULT_FILE = "online_long-{mode}.json"  # mode: "full" or "rolling"
+RESULT_FILE = "online_long-{mode}-{fit}.json"  # mode: "full" or "rolling"; fit: alarms.FITS
 SCORES_DIR = "online_scores"
 
 
@@ -67,7 +68,7 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
         rolling: bool = False, calibration_minutes: float = 10.0, k: int = 3, n: int = 5,
         ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
         progress: bool = True, stream_block: int | None = None, **score) -> dict:
-  """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE.json's content.
+  """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE-FIT.json's content.
   stream_block: episodes per simulated block of the streams (default sim.dataset.STREAM_BLOCK)."""
   from anofjax import sources  # the edge that reads episodes
   from anofjax.sim import dataset as sim_dataset
@@ -112,9 +113,14 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
 
   result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, target_per_h=target_per_h,
                 fit=fit, rate_hz=rate, calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
+  flat_s, flat_y = np.concatenate(scores), np.concatenate(labels)
+  ready = np.isfinite(flat_s)  # NaN: not ready; +inf (bad data) would be an alarm, none in simulation
+  result["window_auroc"] = float(metrics.roc_auc_score(flat_y[ready], flat_s[ready]))  # every ready window, stride 1
+  episode_kinds = list(anom.episode_kind) + ["normal"] * stream.num_episodes
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
-                                          low_quantile, sweep=True)
-  with open(os.path.join(workdir, RESULT_FILE.format(mode="rolling" if rolling else "full")), "w") as f:
+                                          low_quantile, sweep=True, episode_kinds=episode_kinds)
+  name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit)
+  with open(os.path.join(workdir, name), "w") as f:
     json.dump(result, f, indent=1)
   return result
 

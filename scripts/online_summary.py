@@ -3,10 +3,12 @@
 python scripts/online_summary.py --out results/online --figure docs/online-amoc.png \
     --primary "AnoF-Diff:rolling" runs/online/*/online_long-*.json runs/online-knn/*/online_long-*.json
 
-Writes OUT/summary.json ({task: {rule: target_per_h, hours_normal, false_alarms, false_alarms_per_h,
-detected, anomalous, median_delay_s, stopped_before_onset, ...}} of the primary DETECTOR:MODE),
-OUT/all.json (every file's rows) and OUT/summary.md (a table of every row); --figure: the AMOC curves
-(false alarms per hour against the median detection delay), a panel per task.
+Writes OUT/summary.json ({task: {"RULE, FIT fit": target_per_h, hours_normal, false_alarms,
+false_alarms_per_h, false_stops, false_stops_per_h, detected, anomalous, median_delay_s,
+stopped_before_onset, ...}} of the primary DETECTOR:MODE), OUT/all.json (every file's rows) and
+OUT/summary.md (a table of every row); --figure: the AMOC curves (the median detection delay and the
+detected share against false stops per hour, over each rule's level sweep), --figure_fit's
+calibrated levels circled, a column per task (hysteresis first alarms where threshold does: not drawn).
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ import json
 import os
 
 TASKS = ("placement", "prying", "socket", "nut")
-FIELDS = ("target_per_h", "hours_normal", "false_alarms", "false_alarms_per_h", "detected", "anomalous",
-          "median_delay_s", "stopped_before_onset")
+KINDS = ("threshold", "persistence", "hysteresis", "cusum")
+FIELDS = ("target_per_h", "hours_normal", "false_alarms", "false_alarms_per_h", "false_stops", "false_stops_per_h",
+          "detected", "anomalous", "median_delay_s", "stopped_before_onset")
 
 
 def _mode(r: dict) -> str:
@@ -29,47 +32,60 @@ def rows(results: list[dict]) -> list[dict]:
   for r in results:
     for rule, o in r["rules"].items():
       out.append(dict(task=r["task"], detector=r["detector"], mode=_mode(r), rule=rule, describe=o["rule"],
-                      **{k: o[k] for k in FIELDS + ("normal_runs_with_alarm", "normal_runs", "delay_p90_s")},
+                      **{k: o[k] for k in FIELDS + ("normal_runs", "delay_p90_s", "detected_by_kind")},
                       fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"]))
-  order = lambda x: (TASKS.index(x["task"]) if x["task"] in TASKS else 9, x["detector"], x["mode"], x["rule"])
+  order = lambda x: (TASKS.index(x["task"]) if x["task"] in TASKS else 9, not x["detector"].startswith("AnoF"),
+                     x["detector"], x["mode"], x["fit"], KINDS.index(x["rule"]) if x["rule"] in KINDS else 9)
   return sorted(out, key=order)
 
 
 def markdown(table: list[dict]) -> str:
-  head = ("| task | detector | score | rule | level | false alarms (h) | per h | detected | median delay (s) "
-          "| stopped before onset |")
-  lines = [head, "|---|---|---|---|---|---|---|---|---|---|"]
+  head = ("| task | detector | score | fit | rule | false stops / h | false alarms / h | detected | median delay (s) "
+          "| stopped before onset | detected per kind |")
+  lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
   for r in table:
     delay = "–" if r["median_delay_s"] is None else f"{r['median_delay_s']:.2f}"
-    lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['rule']}: {r['describe']} | "
-                 f"{r['false_alarms']} ({r['hours_normal']:.2f} h) | {r['false_alarms_per_h']:.2f} | "
-                 f"{r['detected']}/{r['anomalous']} | {delay} | {r['stopped_before_onset']}/{r['anomalous']} |")
+    kinds = ", ".join(f"{k} {d}/{n}" for k, (d, n) in r.get("detected_by_kind", {}).items())
+    lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['fit']} | {r['describe']} | "
+                 f"{r['false_stops']} in {r['hours_normal']:.2f} h: {r['false_stops_per_h']:.2f} | "
+                 f"{r['false_alarms_per_h']:.2f} | {r['detected']}/{r['anomalous']} | {delay} | "
+                 f"{r['stopped_before_onset']}/{r['anomalous']} | {kinds} |")
   return "\n".join(lines) + "\n"
 
 
-def figure(table: list[dict], path: str) -> None:
+def figure(table: list[dict], path: str, fit: str) -> None:
+  """Per task: the median delay (top) and the detected share (bottom) against false stops per hour
+  over each rule's level sweep; the levels `fit` calibrated for the target circled."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
   tasks = [t for t in TASKS if any(r["task"] == t for r in table)]
-  fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.8), squeeze=False)
-  for ax, t in zip(axes[0], tasks):
-    for r in (r for r in table if r["task"] == t):
-      pts = [(a["median_delay_s"], max(a["false_alarms_per_h"], 0.1)) for a in r["amoc"] if a["median_delay_s"] is not None]
-      if not pts:
-        continue
-      line, = ax.plot(*zip(*pts), marker=".", lw=1, label=f"{r['detector']} {r['mode']}, {r['rule']}",
-                      ls="-" if r["detector"].startswith("AnoF") else "--")
+  fig, axes = plt.subplots(2, len(tasks), figsize=(4.4 * len(tasks), 6.4), squeeze=False, sharex="col")
+  floor = lambda v: max(v, 0.1)  # zero false stops drawn at 0.1 on the log axis
+  for col, t in enumerate(tasks):
+    top, bottom = axes[0][col], axes[1][col]
+    for r in (r for r in table if r["task"] == t and r["fit"] == fit and r["rule"] != "hysteresis"):
+      style = dict(ls="-" if r["detector"].startswith("AnoF") else "--", marker=".", lw=1)
+      fa = [floor(a["false_stops_per_h"]) for a in r["amoc"]]
+      line, = bottom.plot(fa, [a["detected"] / a["anomalous"] for a in r["amoc"]],
+                          label=f"{r['detector']} ({r['mode']}), {r['rule']}", **style)
+      pts = [(floor(a["false_stops_per_h"]), a["median_delay_s"]) for a in r["amoc"] if a["median_delay_s"] is not None]
+      if pts:
+        top.plot(*zip(*pts), color=line.get_color(), **style)
+      x = floor(r["false_stops_per_h"])
+      bottom.plot(x, r["detected"] / r["anomalous"], "o", mfc="none", ms=9, color=line.get_color())
       if r["median_delay_s"] is not None:
-        ax.plot(r["median_delay_s"], max(r["false_alarms_per_h"], 0.1), "o", mfc="none", ms=9, color=line.get_color())
-    ax.set_yscale("log")
-    ax.axhline(1.0, color="k", lw=0.6, ls=":")
-    ax.set_title(t)
-    ax.set_xlabel("median detection delay (s)")
-    ax.grid(alpha=0.3)
-  axes[0][0].set_ylabel("false alarms per hour (0 drawn at 0.1)")
-  axes[0][-1].legend(fontsize=6)
+        top.plot(x, r["median_delay_s"], "o", mfc="none", ms=9, color=line.get_color())
+    for ax in (top, bottom):
+      ax.set_xscale("log")
+      ax.axvline(1.0, color="k", lw=0.6, ls=":")
+      ax.grid(alpha=0.3)
+    top.set_title(t)
+    bottom.set_xlabel("false stops per hour (0 at 0.1)")
+  axes[0][0].set_ylabel("median detection delay (s)")
+  axes[1][0].set_ylabel("anomalous runs detected")
+  axes[1][-1].legend(fontsize=6, loc="upper left")
   fig.tight_layout()
   fig.savefig(path, dpi=110)
 
@@ -80,13 +96,14 @@ def main(argv=None) -> None:
   ap.add_argument("--out", required=True)
   ap.add_argument("--primary", default="AnoF-Diff:rolling", help="DETECTOR:MODE of summary.json")
   ap.add_argument("--figure")
+  ap.add_argument("--figure_fit", default="gumbel", help="whose calibrated points the figure marks")
   args = ap.parse_args(argv)
   table = rows([json.load(open(p)) for p in args.paths])
   det, _, mode = args.primary.rpartition(":")
   summary = {}
   for r in table:
     if r["detector"] == det and r["mode"] == mode:
-      summary.setdefault(r["task"], {})[r["rule"]] = {k: r[k] for k in FIELDS + ("describe", "fit")}
+      summary.setdefault(r["task"], {})[f"{r['rule']}, {r['fit']} fit"] = {k: r[k] for k in FIELDS + ("describe",)}
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "summary.json"), "w") as f:
     json.dump(summary, f, indent=1)
@@ -95,7 +112,7 @@ def main(argv=None) -> None:
   with open(os.path.join(args.out, "summary.md"), "w") as f:
     f.write(markdown(table))
   if args.figure:
-    figure(table, args.figure)
+    figure(table, args.figure, args.figure_fit)
   print(markdown(table))
 
 

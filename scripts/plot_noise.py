@@ -5,7 +5,7 @@ python scripts/plot_noise.py --out results/sim2-noise --figure docs/sim2-noise.p
 
 Each LEVEL=PATH names a `python -m anofjax.compare` results.json made with --config.data.sim_noise=LEVEL.
 A row is a method's default scorer (AnoF-Diff's paper score too, --scorers); a method missing at a
-level has an empty cell. Writes OUT/noise.md, OUT/noise.json ({task: {row: {level: AUROC}}}).
+level has an empty cell, and the figure draws the rows of more than one level. Writes OUT/noise.md, OUT/noise.json ({task: {row: {level: AUROC}}}).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def figure(table: dict, levels: list[float], rows: list[str], path: str) -> None
   for ax, t in zip(axes[0], tasks):
     for row in rows:
       pts = sorted(table[t].get(row, {}).items())
-      if pts:
+      if len(pts) > 1:  # rows run at one level only (the candidates) are in the table, not the figure
         style = "-" if row.startswith("AnoF-Diff") else "--" if "ablation" in row else ":"
         ax.plot([p[0] for p in pts], [p[1] for p in pts], style, marker="o", label=row)
     ax.set_xscale("log", base=2)

@@ -110,6 +110,13 @@ def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
     assert per_h["loggumbel"] <= per_h["gumbel"] <= per_h["empirical"] and per_h["gumbel"] > 0.5, (kind, per_h)
 
 
+def test_loggumbel_counts_runs_whose_statistic_never_left_zero_as_runs_that_never_alarm():
+  m = np.r_[np.zeros(50), np.exp(np.random.default_rng(4).gumbel(0.0, 1.0, 50))]
+  # half the runs never alarm at a positive level: a per-run chance of 0.02 is 0.04 among the others
+  assert alarms.level_for(m, 0.02, "loggumbel") == pytest.approx(alarms.level_for(m[50:], 0.04, "loggumbel"))
+  assert alarms.level_for(m, 0.6, "loggumbel") == 0.0
+
+
 def test_calibration_and_rules_refuse_what_has_no_answer():
   with pytest.raises(ValueError, match="k of the last n"):
     alarms.Rule("persistence", 1.0, k=4, n=3)

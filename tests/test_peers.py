@@ -54,9 +54,13 @@ def test_a_peer_fits_saves_restores_scores_the_same_and_is_named_by_its_detector
   assert (tmp_path / "peer.pkl").exists()
 
 
-def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tmp_path):
+@pytest.mark.parametrize("cond_dim", [1, 0])
+def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tmp_path, cond_dim):
   """inference.load on a peer's workdir: a jitted fn (the library called on the host) that scores as
-  the library does, also vmapped and inside the streaming detector; a NaN window scores +inf."""
+  the library does, also vmapped and inside the streaming detector; a NaN window scores +inf. Also
+  for a task without a condition (cond [N, 0], placement and prying)."""
+  import dataclasses
+
   import jax
 
   from anofjax import inference, online
@@ -65,8 +69,9 @@ def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tm
   cfg = peer_config.get_config("task=socket,smoke")
   cfg.unlock()
   cfg.data.window = 8  # _windows' length
-  det = detectors.fit(cfg, str(tmp_path), {"train": _windows(rng, 200)}, progress=False)
-  w = _windows(rng, 12, shift=3.0).roles()
+  conds = lambda w: dataclasses.replace(w, cond=w.cond[:, :cond_dim])
+  det = detectors.fit(cfg, str(tmp_path), {"train": conds(_windows(rng, 200))}, progress=False)
+  w = conds(_windows(rng, 12, shift=3.0)).roles()
   r = inference.load(str(tmp_path))
   assert r.model_name == "KNN (window statistics)" and r.model is None and r.rolling_fn is None
   want = det.score(w, "default", None)
