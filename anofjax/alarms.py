@@ -30,6 +30,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 KINDS = ("threshold", "persistence", "cusum", "hysteresis")
 FITS = ("gumbel", "loggumbel", "empirical")
@@ -189,12 +190,11 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   """The level that a run's maximum of D exceeds with probability p.
 
   "gumbel": a Gumbel fit of the maxima (the limit law of maxima of light-tailed scores);
-  "loggumbel": a Gumbel fit of the logarithm of the positive maxima (p scaled by their share), i.e. a
-  Frechet-like heavy tail, which extrapolates to a higher level on heavy-tailed maxima; "empirical": their (1 - p) quantile, which cannot go beyond
-  the largest maximum (with R runs, rates below about 1 / R per run are out of its reach).
+  "loggumbel": a Gumbel fit of the logarithm of the positive maxima (p scaled by their share), a
+  Frechet-like heavy tail, which extrapolates to a higher level on heavy-tailed maxima;
+  "empirical": their (1 - p) quantile, which cannot go beyond the largest maximum (with R runs,
+  rates below about 1 / R per run are out of its reach).
   """
-  from scipy import stats
-
   m = np.asarray(maxima, np.float64)
   m = m[np.isfinite(m)]
   if len(m) < 3:

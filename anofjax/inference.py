@@ -125,7 +125,8 @@ def _load_fitted(workdir: str, path: str, scorer: str | None, score: dict) -> Sc
   return Scorer(fn=scoring.raw_score_fn(scaled, length, dims), params={"net": {}, "scaler": scaler}, length=length,
                 dims=dims, name=name, score={}, model=None, meta={"config": d["config"], "recipe": {"method": key}},
                 step=0, calibration=calibration, model_name=label,
-                threshold=float(calibration["threshold"]) if calibration and calibration.get("scorer") == name else None)
+                threshold=(float(calibration["threshold"]) if calibration and calibration.get("scorer") == name
+                           else None))
 
 
 def load(workdir: str, scorer: str | None = None, **score) -> Scorer:

@@ -10,9 +10,10 @@ python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=
 2. Count: stream `--hours` of back-to-back normal episodes (anofjax.sim.dataset.load_stream, seeds of
    their own) and the test split's anomalous episodes; false alarms are alarm onsets in the normal
    stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
-3. AMOC: each rule's level swept over a grid; false alarms per hour against the median delay.
-4. Write workdir/online_long-{full,rolling}-FIT.json; the scores are kept in workdir/online_scores/ (resumable: a killed
-   run scores only the episodes it had not scored).
+3. AMOC: each rule's level swept over a grid; false stops per hour against the median delay and
+   the detected share.
+4. Write workdir/online_long-{full,rolling}-FIT.json; the scores are kept in workdir/online_scores/
+   (resumable: a killed run scores only the episodes it had not scored).
 
 Scores are those of the streaming detector, in batches (online_eval.episode_scores, tested equal):
 the full K-level score per sample, or with --rolling the rolling-K score (one level per sample).
@@ -112,7 +113,8 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   rate = float(test.meta["rate_hz"])
 
   result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, target_per_h=target_per_h,
-                fit=fit, rate_hz=rate, calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
+                fit=fit, rate_hz=rate, calibration_runs=len(cal),
+                calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
   flat_s, flat_y = np.concatenate(scores), np.concatenate(labels)
   ready = np.isfinite(flat_s)  # NaN: not ready; +inf (bad data) would be an alarm, none in simulation
   result["window_auroc"] = float(metrics.roc_auc_score(flat_y[ready], flat_s[ready]))  # every ready window, stride 1

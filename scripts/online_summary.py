@@ -1,7 +1,7 @@
 """Collect online_long-*.json files (python -m anofjax.online_long) into results/online/.
 
 python scripts/online_summary.py --out results/online --figure docs/online-amoc.png \
-    --primary "AnoF-Diff:rolling" runs/online/*/online_long-*.json runs/online-knn/*/online_long-*.json
+    --figure_skip "AnoF-Diff:full" runs/online/*/online_long-*-*.json runs/online-knn/*/online_long-*-*.json
 
 Writes OUT/summary.json ({task: {"RULE, FIT fit": target_per_h, hours_normal, false_alarms,
 false_alarms_per_h, false_stops, false_stops_per_h, detected, anomalous, median_delay_s,
@@ -53,7 +53,7 @@ def markdown(table: list[dict]) -> str:
   return "\n".join(lines) + "\n"
 
 
-def figure(table: list[dict], path: str, fit: str) -> None:
+def figure(table: list[dict], path: str, fit: str, skip: set = frozenset()) -> None:
   """Per task: the median delay (top) and the detected share (bottom) against false stops per hour
   over each rule's level sweep; the levels `fit` calibrated for the target circled."""
   import matplotlib
@@ -65,7 +65,8 @@ def figure(table: list[dict], path: str, fit: str) -> None:
   floor = lambda v: max(v, 0.1)  # zero false stops drawn at 0.1 on the log axis
   for col, t in enumerate(tasks):
     top, bottom = axes[0][col], axes[1][col]
-    for r in (r for r in table if r["task"] == t and r["fit"] == fit and r["rule"] != "hysteresis"):
+    for r in (r for r in table if r["task"] == t and r["fit"] == fit and r["rule"] != "hysteresis"
+              and f"{r['detector']}:{r['mode']}" not in skip):
       style = dict(ls="-" if r["detector"].startswith("AnoF") else "--", marker=".", lw=1)
       fa = [floor(a["false_stops_per_h"]) for a in r["amoc"]]
       line, = bottom.plot(fa, [a["detected"] / a["anomalous"] for a in r["amoc"]],
@@ -97,6 +98,7 @@ def main(argv=None) -> None:
   ap.add_argument("--primary", default="AnoF-Diff:rolling", help="DETECTOR:MODE of summary.json")
   ap.add_argument("--figure")
   ap.add_argument("--figure_fit", default="gumbel", help="whose calibrated points the figure marks")
+  ap.add_argument("--figure_skip", default="", help="DETECTOR:MODE,... left out of the figure")
   args = ap.parse_args(argv)
   table = rows([json.load(open(p)) for p in args.paths])
   det, _, mode = args.primary.rpartition(":")
@@ -112,7 +114,7 @@ def main(argv=None) -> None:
   with open(os.path.join(args.out, "summary.md"), "w") as f:
     f.write(markdown(table))
   if args.figure:
-    figure(table, args.figure, args.figure_fit)
+    figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))))
   print(markdown(table))
 
 

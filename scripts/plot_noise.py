@@ -5,7 +5,8 @@ python scripts/plot_noise.py --out results/sim2-noise --figure docs/sim2-noise.p
 
 Each LEVEL=PATH names a `python -m anofjax.compare` results.json made with --config.data.sim_noise=LEVEL.
 A row is a method's default scorer (AnoF-Diff's paper score too, --scorers); a method missing at a
-level has an empty cell, and the figure draws the rows of more than one level. Writes OUT/noise.md, OUT/noise.json ({task: {row: {level: AUROC}}}).
+level has an empty cell, and the figure draws the rows of more than one level. Writes OUT/noise.md,
+OUT/noise.json ({task: {row: {level: AUROC}}}).
 """
 
 from __future__ import annotations

@@ -80,7 +80,8 @@ def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, w
     raise ValueError(f"a normal stream of {hours} h: give 0 < hours <= 24")
   version = generate.check_version(version)
   noisy = "" if noise == 1.0 else f"-noise{noise:g}"
-  path = os.path.join(cache_dir(), "sim", f"{task}-v{version}{noisy}-seed{seed}-{purpose}-stream{hours:g}h-b{block}.npz")
+  name = f"{task}-v{version}{noisy}-seed{seed}-{purpose}-stream{hours:g}h-b{block}.npz"
+  path = os.path.join(cache_dir(), "sim", name)
   if os.path.exists(path):
     ep = episodes_lib.load(path)
   else:
