@@ -135,7 +135,11 @@ def _scanner(kind: str, k: int, n: int):
   if key not in _SCANNERS:
     def scan(scores, ready, level, ref, low):
       rule = _Traced(kind, level, k, n, ref, low)
-      body = lambda st, x: (lambda out: (out[0], out[1:]))(step(rule, st, x[0], x[1]))
+
+      def body(state, x):
+        state, alarm, stat = step(rule, state, *x)
+        return state, (alarm, stat)
+
       _, (alarm, stat) = jax.lax.scan(body, init(rule, scores.shape[1]), (scores, ready))
       return alarm, stat
     _SCANNERS[key] = jax.jit(scan)

@@ -112,13 +112,14 @@ def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], tau
 
 
 def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None) -> dict:
-  """The issue's summary of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
+  """The online outcome of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
 
   false_alarms: alarm onsets in normal episodes (a monitor that keeps watching), per hour of them;
   false_stops: normal episodes with an alarm (a robot that stops at its first alarm, Algorithm 1,
   stops each at most once: the rate alarms.calibrate targets); detected: an alarm at or after the
   onset; stopped_before_onset: the first alarm came before it (a still-normal run stopped).
-  kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind {kind: [detected, n]}.
+  kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind
+    {kind: [detected, n]}.
   """
   per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(alarms.run_many(rule, scores), labels)]
   s = online.summarize(per)
@@ -136,7 +137,8 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
   stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
               false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
-              false_stops_per_h=stops / hours if hours else None, normal_runs_with_alarm=stops, normal_runs=len(norm),
+              false_stops_per_h=stops / hours if hours else None, normal_runs_with_alarm=stops,
+              normal_runs=len(norm),
               detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
               median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
               stopped_before_onset=int(sum(e["early"] for e in anom)),
