@@ -97,3 +97,27 @@ def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_
   assert out["false_alarms_per_h"] == pytest.approx(onsets / out["hours_normal"])
   rates = [a["false_alarms_per_h"] for a in out["amoc"]]
   assert rates == sorted(rates, reverse=True)  # a higher level never alarms more
+
+
+def test_online_long_refuses_recordings_and_rolling_k_without_noise_levels_before_scoring(tmp_path):
+  from anofjax import detectors
+  from anofjax.data import windows
+  from configs import peer as peer_config
+
+  rng = np.random.default_rng(0)
+  cfg = peer_config.get_config("task=socket,smoke")
+  cfg.unlock()
+  cfg.data.window = 8
+  n = 100
+  w = windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
+                      rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 1), np.float32),
+                      np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
+  detectors.fit(cfg, str(tmp_path / "sim"), {"train": w}, progress=False)
+  with pytest.raises(ValueError, match="has no rolling-K score"):
+    online_long.run(str(tmp_path / "sim"), rolling=True, progress=False)
+  cfg.data.source = "uci_robot"
+  detectors.fit(cfg, str(tmp_path / "real"), {"train": w}, progress=False)
+  with pytest.raises(ValueError, match="long normal streams are simulated"):
+    online_long.run(str(tmp_path / "real"), progress=False)
+  with pytest.raises(ValueError, match=r"unknown alarm rule\(s\) \['ewma'\]"):
+    online_long.run(str(tmp_path / "sim"), kinds=("ewma",), progress=False)
