@@ -87,12 +87,12 @@ def step(rule: Rule, state: dict, score, ready) -> tuple[dict, jnp.ndarray, jnp.
   ok = jnp.asarray(ready, bool) & jnp.isfinite(score)
   bad = jnp.asarray(ready, bool) & ~jnp.isfinite(score)
   s = jnp.where(ok, score, 0.0)
-  recent = jnp.where(ok[:, None], jnp.concatenate([state["recent"][:, 1:], s[:, None]], 1), state["recent"])
-  cusum = jnp.where(ok, jnp.maximum(0.0, state["cusum"] + s - rule.ref), state["cusum"])
+  recent, cusum = state["recent"], state["cusum"]  # each rule updates only its own (the kind is static)
   if rule.kind == "persistence":
+    recent = jnp.where(ok[:, None], jnp.concatenate([recent[:, 1:], s[:, None]], 1), recent)
     stat = -jnp.sort(-recent, axis=1)[:, rule.k - 1]
   elif rule.kind == "cusum":
-    stat = cusum
+    cusum = stat = jnp.where(ok, jnp.maximum(0.0, cusum + s - rule.ref), cusum)
   else:
     stat = s
   if rule.kind == "hysteresis":

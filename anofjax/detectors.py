@@ -115,12 +115,9 @@ class FittedDetector:
 
   @classmethod
   def restore(cls, config, workdir) -> "FittedDetector":
-    with open(cls.path(config, workdir), "rb") as f:
-      d = pickle.load(f)
+    d = inference.read_fitted(cls.path(config, workdir))
     checkpoint.check_same_config(d["config"], train_lib.defining_config(config), workdir)
-    # Files written before the method contract held iForest's forest under "forest".
-    return cls(config.model.method, methods.hp_from_config(config), d["fitted"] if "fitted" in d else d["forest"],
-               d["scaler"])
+    return cls(config.model.method, methods.hp_from_config(config), d["fitted"], d["scaler"])
 
 
 def _kind(config: ml_collections.ConfigDict):

@@ -87,6 +87,14 @@ def fitted_file(workdir: str) -> str | None:
   return os.path.join(workdir, found[0]) if len(found) == 1 else None
 
 
+def read_fitted(path: str) -> dict:
+  """{"method", "fitted", "scaler", "config"} of a fitted method's pickle (detectors.FittedDetector's
+  file; files written before the method contract held iForest's forest under "forest")."""
+  with open(path, "rb") as f:
+    d = pickle.load(f)
+  return dict(d, fitted=d["fitted"] if "fitted" in d else d["forest"])
+
+
 def _load_fitted(workdir: str, path: str, scorer: str | None, score: dict) -> Scorer:
   """A fitted method as a Scorer whose fn calls its library on the host (jax.pure_callback), so the
   streaming detector and online evaluation run it like any JAX scorer (not exportable)."""
@@ -97,9 +105,8 @@ def _load_fitted(workdir: str, path: str, scorer: str | None, score: dict) -> Sc
 
   if score:
     raise ValueError(f"{workdir}: a fitted method has no score settings, got {sorted(score)}")
-  with open(path, "rb") as f:
-    d = pickle.load(f)
-  key, fitted, scaler = d["method"], d.get("fitted", d.get("forest")), d["scaler"]
+  d = read_fitted(path)
+  key, fitted, scaler = d["method"], d["fitted"], d["scaler"]
   m = methods.module(key)
   name = scorer or m.SCORERS[0]
   if name not in m.SCORERS:

@@ -216,7 +216,7 @@ def make_rolling_term_fn(spec: diffusion.Spec, timesteps=DEFAULT_TIMESTEPS, targ
   check_timesteps(spec, timesteps)
   check_error(error)
   fn = functools.partial(rolling_terms, spec, timesteps=tuple(timesteps), target=target, dtype=dtype, error=error)
-  return raw_score_fn(lambda p, b, key, j: fn(p, b, key, j), spec.length, _dims(spec))
+  return raw_score_fn(fn, spec.length, _dims(spec))
 
 
 def make_iterative_score_fn(spec: diffusion.Spec, start: int | None = None, clip: float = 1.0):

@@ -12,16 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import _util  # noqa: E402
-
-from anofjax import inference, online, scoring  # noqa: E402
+import _util
+from anofjax import inference, online, scoring
 
 
 def _time(det, dims, streams: int, samples: int, rng) -> dict:

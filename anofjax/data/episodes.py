@@ -111,7 +111,8 @@ def join(parts: list[Episodes]) -> Episodes:
   if all("episodes" in p.meta for p in parts):
     meta["episodes"] = [e for p in parts for e in p.meta["episodes"]]
   if all("kinds" in p.meta for p in parts):
-    meta["kinds"] = {k: sum(p.meta["kinds"].get(k, 0) for p in parts) for p in parts for k in p.meta["kinds"]}
+    kinds = dict.fromkeys(k for p in parts for k in p.meta["kinds"])
+    meta["kinds"] = {k: sum(p.meta["kinds"].get(k, 0) for p in parts) for k in kinds}
   if "seed" in meta:
     meta["seed"] = [p.meta.get("seed") for p in parts]
   return Episodes(force=cat("force"), state=cat("state"), cond=cat("cond"), label=cat("label"),
