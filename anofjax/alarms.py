@@ -33,7 +33,8 @@ import numpy as np
 from scipy import stats
 
 KINDS = ("threshold", "persistence", "cusum", "hysteresis")
-FITS = ("gumbel", "loggumbel", "empirical")
+FITS = ("gumbel", "loggumbel", "gpd", "empirical")
+GPD_TAIL = 0.25  # the "gpd" fit's tail: the largest quarter of the runs' maxima
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,6 +197,9 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   "gumbel": a Gumbel fit of the maxima (the limit law of maxima of light-tailed scores);
   "loggumbel": a Gumbel fit of the logarithm of the positive maxima (p scaled by their share), a
   Frechet-like heavy tail, which extrapolates to a higher level on heavy-tailed maxima;
+  "gpd": peaks over a threshold, a generalised Pareto fit of the excesses of the largest GPD_TAIL of
+  the maxima over the smallest of them; its shape is fitted, so the tail may be light, exponential
+  (as Gumbel's) or heavy: what a CUSUM's maxima need (docs/alarms.md);
   "empirical": their (1 - p) quantile, which cannot go beyond the largest maximum (with R runs,
   rates below about 1 / R per run are out of its reach).
   """
@@ -207,6 +211,8 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
     return float(np.quantile(m, 1.0 - p))
   if fit not in FITS:
     raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
+  if fit == "gpd":
+    return _gpd_level(m, p)
   log = fit == "loggumbel"
   if log:  # runs whose maximum is <= 0 (a CUSUM that never left 0) never alarm at a level > 0
     frac = float((m > 0).mean())
@@ -221,6 +227,18 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   loc, scale = stats.gumbel_r.fit(x)
   q = float(stats.gumbel_r.ppf(1.0 - p, loc, scale))
   return float(np.exp(q)) if log else q
+
+
+def _gpd_level(m: np.ndarray, p: float) -> float:
+  u = float(np.quantile(m, 1.0 - GPD_TAIL))
+  excess = m[m > u] - u
+  if p >= GPD_TAIL:  # inside the body of the maxima: no tail model needed
+    return float(np.quantile(m, 1.0 - p))
+  if len(excess) < 3 or np.ptp(excess) == 0:
+    raise ValueError(f"{len(excess)} distinct maxima above the {1 - GPD_TAIL:.0%} quantile: the gpd fit needs "
+                     f"more normal runs (about {int(np.ceil(12 / GPD_TAIL))}+) or another fit")
+  shape, _, scale = stats.genpareto.fit(excess, floc=0.0)
+  return u + float(stats.genpareto.ppf(1.0 - p / GPD_TAIL, shape, 0.0, scale))
 
 
 def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,

@@ -43,6 +43,7 @@ class Spec:
   kernel_size: int = 5
   groups: int = 8
   time_embed_dim: int = 64
+  res_blocks: int = 2
 
   def __post_init__(self):
     if self.diffuse not in DIFFUSE:
@@ -64,7 +65,7 @@ class Spec:
   @property
   def unet(self) -> unet_lib.UNetConfig:
     return unet_lib.UNetConfig(self.diffused_dim, tuple(self.down_dims), self.kernel_size, self.groups,
-                               self.time_embed_dim)
+                               self.time_embed_dim, self.res_blocks)
 
   def schedule(self) -> schedule_lib.Schedule:
     return schedule_lib.make_schedule(self.num_steps, self.beta_schedule)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import flax
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
@@ -51,8 +52,9 @@ def push(buf: Buffer, force, state, cond, active) -> Buffer:
 
 
 def make_step(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
-  """step(params, buf, alarm_state, force, state, cond, active, key, i) -> (buf, alarm_state, scores [S],
-  ready [S], alarm [S], stat [S]), jitted; the alarm is the rule's (anofjax.alarms) on ready scores.
+  """step(params, buf, alarm_state, force, state, cond, active, key, i) -> (buf, alarm_state, out [4, S]),
+  jitted; out's rows are the score, ready (0/1), the rule's alarm on ready scores (0/1, anofjax.alarms)
+  and the rule's statistic, in one float32 array: one transfer to the host per sample.
 
   score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.load_scorer). The
   window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in call
@@ -80,9 +82,23 @@ def make_step(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
       scores, ready = jnp.mean(terms, axis=1), n_terms >= rolling_k
     scores = jnp.where(ready, scores, 0.0)
     rule_state, alarm, stat = alarms.step(rule, alarm_state["rule"], scores, ready)
-    return buf, dict(alarm_state, rule=rule_state), scores, ready, alarm, stat
+    out = jnp.stack([scores, ready, alarm, stat]).astype(jnp.float32)
+    return buf, dict(alarm_state, rule=rule_state), out
 
   return jax.jit(step, donate_argnums=(1, 2))
+
+
+def _flat_params(score_fn, params):
+  """(params as one array, score_fn taking that array) where every leaf has one floating dtype, else as
+  given. Why: a jitted call flattens and checks each argument leaf on the host, ~1 us per leaf, and a
+  U-Net has ~100; one array is ~0.1 ms less per sample."""
+  leaves = jax.tree.leaves(params)
+  dtypes = {getattr(a, "dtype", None) for a in leaves}
+  dtype = dtypes.pop() if len(dtypes) == 1 else None
+  if len(leaves) < 2 or dtype is None or not jnp.issubdtype(dtype, jnp.floating):
+    return params, score_fn
+  flat, unravel = jax.flatten_util.ravel_pytree(params)
+  return jax.device_put(flat, jax.devices()[0]), lambda p, *a: score_fn(unravel(p), *a)
 
 
 def init_alarm_state(rule: alarms.Rule, n_streams: int, rolling_k: int | None = None) -> dict:
@@ -133,6 +149,7 @@ class StreamingDetector:
     # Committed to the device from the start: the step's outputs are, and a buffer that changed from
     # uncommitted to committed after the first sample would compile the step a second time.
     self.buf = jax.device_put(init_buffer(self.n, length, dims), jax.devices()[0])
+    self._params, score_fn = _flat_params(score_fn, params)
     self._step = make_step(score_fn, self.rule, rolling_k)
     self._rolling_k = rolling_k
     self.alarm_state = jax.device_put(init_alarm_state(self.rule, self.n, rolling_k), jax.devices()[0])
@@ -219,10 +236,11 @@ class StreamingDetector:
         last[good] = new[good]
       self._have |= good
     self._bad_run = np.where(good, 0, self._bad_run + 1)
-    self.buf, self.alarm_state, score, ready, alarm, stat = self._step(
-        self.params, self.buf, self.alarm_state, f, s, c, active, self._key, np.uint32(self._i & 0xFFFFFFFF))
+    self.buf, self.alarm_state, out = self._step(
+        self._params, self.buf, self.alarm_state, f, s, c, active, self._key, np.uint32(self._i & 0xFFFFFFFF))
     self._i += 1
-    score, ready, alarm, stat = jax.device_get((score, ready, alarm, stat))
+    score, ready, alarm, stat = np.asarray(out)
+    ready, alarm = ready > 0, alarm > 0
     stale = self._bad_run > self.max_bad
     health = np.where(stale, "stale", np.where(self._bad_run > 0, "holding", "good"))
     return dict(score=score, ready=ready, alarm=alarm | stale, statistic=stat, threshold=self.threshold,

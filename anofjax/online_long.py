@@ -12,8 +12,9 @@ python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=
    stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
 3. AMOC: each rule's level swept over a grid; false stops per hour against the median delay and
    the detected share.
-4. Write workdir/online_long-{full,rolling}-FIT.json; the scores are kept in workdir/online_scores/
-   (resumable: a killed run scores only the episodes it had not scored).
+4. Write workdir/online_long-{full,rolling}-FIT.json (score settings given with --timesteps/--error
+   and other --calibration_minutes add a suffix: -t1_10_20-norm-cal60min); the scores are kept in
+   workdir/online_scores/ (resumable: a killed run scores only the episodes it had not scored).
 
 Scores are those of the streaming detector, in batches (online_eval.episode_scores, tested equal):
 the full K-level score per sample, or with --rolling the rolling-K score (one level per sample).
@@ -33,8 +34,18 @@ from sklearn import metrics
 
 from anofjax import alarms, cli, inference, online_eval
 
-RESULT_FILE = "online_long-{mode}-{fit}.json"  # mode: "full" or "rolling"; fit: alarms.FITS
+RESULT_FILE = "online_long-{mode}-{fit}{tag}.json"  # mode: "full"/"rolling"; fit: alarms.FITS; tag: run_tag
+CALIBRATION_MINUTES = 10.0
 SCORES_DIR = "online_scores"
+
+
+def run_tag(score: dict, calibration_minutes: float = CALIBRATION_MINUTES) -> str:
+  """The result file's suffix for score settings given instead of the workdir's and a calibration
+  stream of other than the default minutes ("" for neither), e.g. {"timesteps": (1, 10, 20), "error":
+  "norm"}, 60 -> "-t1_10_20-norm-cal60min"."""
+  out = "-t" + "_".join(map(str, score["timesteps"])) if "timesteps" in score else ""
+  out += f"-{score['error']}" if "error" in score else ""
+  return out + (f"-cal{calibration_minutes:g}min" if calibration_minutes != CALIBRATION_MINUTES else "")
 
 
 def cached_scores(path: str, episodes, score_of, progress: bool = True, every: int = 20) -> list[np.ndarray]:
@@ -66,7 +77,7 @@ def cached_scores(path: str, episodes, score_of, progress: bool = True, every: i
 
 
 def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
-        rolling: bool = False, calibration_minutes: float = 10.0, k: int = 3, n: int = 5,
+        rolling: bool = False, calibration_minutes: float = CALIBRATION_MINUTES, k: int = 3, n: int = 5,
         ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
         progress: bool = True, stream_block: int | None = None, **score) -> dict:
   """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE-FIT.json's content.
@@ -112,16 +123,18 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
            [np.zeros(int(e - s), bool) for s, e in zip(stream.episode_starts, stream.episode_ends)]
   rate = float(test.meta["rate_hz"])
 
-  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, target_per_h=target_per_h,
-                fit=fit, rate_hz=rate, calibration_runs=len(cal),
-                calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
+  hp = restored.meta.get("recipe", {}).get("hp", {})
+  network = dict(down_dims=hp["down_dims"], res_blocks=hp.get("res_blocks", 2)) if "down_dims" in hp else None
+  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, network=network,
+                target_per_h=target_per_h, fit=fit, rate_hz=rate, calibration_minutes=calibration_minutes,
+                calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
   flat_s, flat_y = np.concatenate(scores), np.concatenate(labels)
   ready = np.isfinite(flat_s)  # NaN: not ready; +inf (bad data) would be an alarm, none in simulation
   result["window_auroc"] = float(metrics.roc_auc_score(flat_y[ready], flat_s[ready]))  # every ready window, stride 1
   episode_kinds = list(anom.episode_kind) + ["normal"] * stream.num_episodes
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
                                           low_quantile, sweep=True, episode_kinds=episode_kinds)
-  name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit)
+  name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit, tag=run_tag(score, calibration_minutes))
   with open(os.path.join(workdir, name), "w") as f:
     json.dump(result, f, indent=1)
   return result
@@ -134,8 +147,8 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_list("rules", list(alarms.KINDS), f"alarm rules, of {alarms.KINDS}", flag_values=fv)
   flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the per-run maxima give the level", flag_values=fv)
   flags.DEFINE_bool("rolling", False, "the rolling-K score (one noise level per sample)", flag_values=fv)
-  flags.DEFINE_float("calibration_minutes", 10.0, "minutes of a separate normal calibration stream (0: the "
-                     "calibration split's normal episodes only)", flag_values=fv)
+  flags.DEFINE_float("calibration_minutes", CALIBRATION_MINUTES, "minutes of a separate normal calibration "
+                     "stream (0: the calibration split's normal episodes only)", flag_values=fv)
   flags.DEFINE_integer("k", 3, "persistence: alarm when k of the last n scores exceed the level", flag_values=fv)
   flags.DEFINE_integer("n", 5, "persistence: the last n scores", flag_values=fv)
   flags.DEFINE_float("ref_quantile", 0.95, "CUSUM's reference: this quantile of normal scores", flag_values=fv)

@@ -23,6 +23,7 @@ class UNetConfig:
   kernel_size: int = 5
   groups: int = 8
   time_embed_dim: int = 64
+  res_blocks: int = 2  # residual blocks per encoder level, in the middle and per decoder level
 
 
 def mish(x: jnp.ndarray) -> jnp.ndarray:
@@ -136,18 +137,18 @@ class UNet1D(nn.Module):
     h = jnp.concatenate([x_t, context.astype(x_t.dtype)], axis=-1)
     skips = []
     for i, dim in enumerate(c.down_dims):
-      h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
-      h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
+      for _ in range(c.res_blocks):
+        h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
       skips.append(h)
       if i < len(c.down_dims) - 1:
         h = nn.Conv(dim, (3,), strides=(2,), padding=((1, 1),))(h)
-    for _ in range(2):
+    for _ in range(c.res_blocks):
       h = ResBlock(c.down_dims[-1], c.kernel_size, c.groups)(h, g)
     for i, dim in reversed(list(enumerate(c.down_dims[:-1]))):
       h = nn.ConvTranspose(dim, (4,), strides=(2,), padding="SAME")(h)
       h = jnp.concatenate([h, skips[i]], axis=-1)
-      h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
-      h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
+      for _ in range(c.res_blocks):
+        h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
     h = ConvBlock(c.down_dims[0], c.kernel_size, c.groups)(h)
     return nn.Conv(c.out_channels, (1,))(h)
 

@@ -1,23 +1,23 @@
 """Per-new-sample latency of the streaming detector (push one sample, score the newest window, alarm).
 
-python bench/latency.py --workdir runs/online/socket --out results/bench/latency-cpu.json
+python bench/latency.py --workdir runs/online/socket --out results/bench/latency-cpu.json [--pin 1]
 python bench/latency.py [--size online] [--timesteps 1,10,20,30] [--streams 1 8] [--samples 2000]
-Prints (and with --out writes) JSON: a row per mode and stream count with p50 / p99 in ms per call on
-this machine and how many versions of the step were compiled (1: no recompilation after the first
-sample). Modes: "full", the K-level score of every new window (K network passes per sample);
-"rolling", rolling-K (one noise level per sample, the mean of the last K: one pass).
+Prints JSON: a row per mode, stream count and CPU set with p50 / p99 in ms per call on this machine and
+how many versions of the step were compiled (1: no recompilation after the first sample). Modes: "full",
+the K-level score of every new window (K network passes per sample); "rolling", rolling-K (one noise
+level per sample, the mean of the last K: one pass). --pin CPU runs the process on that one CPU (as a
+robot cell would dedicate a core to the detector). --out updates that file's rows of the same model,
+mode, streams and CPUs, so runs of several models, with and without --pin, share one file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
-
-import _util
-from anofjax import inference, online, scoring
 
 
 def _time(det, dims, streams: int, samples: int, rng) -> dict:
@@ -40,26 +40,33 @@ def _time(det, dims, streams: int, samples: int, rng) -> dict:
 def main() -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
-  ap.add_argument("--size", default="online", choices=sorted(_util.SIZES), help="random model's U-Net")
-  ap.add_argument("--timesteps", default=",".join(map(str, scoring.DEFAULT_TIMESTEPS)), help="random model's K")
+  ap.add_argument("--size", default="online", choices=["default", "online", "paper"], help="random model's U-Net")
+  ap.add_argument("--timesteps", default=None, help="random model's K (default: scoring.DEFAULT_TIMESTEPS)")
   ap.add_argument("--length", type=int, default=64)
   ap.add_argument("--streams", type=int, nargs="+", default=[1, 8])
   ap.add_argument("--modes", nargs="+", default=["full", "rolling"], choices=["full", "rolling"])
   ap.add_argument("--samples", type=int, default=2000)
-  ap.add_argument("--out", default=None, help="also write the JSON here")
+  ap.add_argument("--pin", type=int, default=None, help="run on this one CPU")
+  ap.add_argument("--out", default=None, help="also write the JSON here (updating rows of a previous run)")
   args = ap.parse_args()
+  if args.pin is not None:
+    os.sched_setaffinity(0, {args.pin})
+  # Imported after pinning: XLA sizes its thread pool from the CPUs the process may run on when JAX starts.
+  import _util
+  from anofjax import inference, online, scoring
+  cpus = sorted(os.sched_getaffinity(0))
   if args.workdir:
     r = inference.load(args.workdir)
     fns = {"full": r.fn, "rolling": r.rolling_fn}
     params, length, dims, k = r.params, r.length, r.dims, r.rolling_k or len(r.score.get("timesteps", [])) or None
-    down = r.meta["recipe"]["hp"].get("down_dims")
+    down, blocks = r.meta["recipe"]["hp"].get("down_dims"), r.meta["recipe"]["hp"].get("res_blocks", 2)
   else:
-    ts = tuple(int(t) for t in args.timesteps.split(","))
+    ts = tuple(int(t) for t in args.timesteps.split(",")) if args.timesteps else scoring.DEFAULT_TIMESTEPS
     spec, params = _util.spec_and_params(args.size, args.length)
     fns = {"full": scoring.make_parallel_score_fn(spec, ts), "rolling": scoring.make_rolling_term_fn(spec, ts)}
-    length, dims, k, down = args.length, dict(_util.DIMS), len(ts), list(_util.SIZES[args.size])
-  out = dict(machine=_util.machine(), workdir=args.workdir, down_dims=down, length=length, K=k,
-             samples=args.samples, rows=[])
+    length, dims, k, down, blocks = args.length, dict(_util.DIMS), len(ts), list(_util.SIZES[args.size]), 2
+  model = dict(workdir=args.workdir, down_dims=down, res_blocks=blocks, length=length, K=k)
+  out = dict(machine=_util.machine(), samples=args.samples, rows=[])
   rng = np.random.default_rng(0)
   for mode in args.modes:
     if fns[mode] is None:
@@ -67,12 +74,23 @@ def main() -> None:
     for s in args.streams:
       det = online.StreamingDetector(fns[mode], params, length, dims, threshold=1e9, n_streams=s,
                                      rolling_k=k if mode == "rolling" else None)
-      out["rows"].append(dict(mode=mode, streams=s, **_time(det, dims, s, args.samples, rng)))
-  text = json.dumps(out, indent=1)
-  print(text)
+      out["rows"].append(dict(model, mode=mode, streams=s, cpus=cpus, **_time(det, dims, s, args.samples, rng)))
+  print(json.dumps(out, indent=1))
   if args.out:
-    with open(args.out, "w") as f:
-      f.write(text + "\n")
+    _update(args.out, out)
+
+
+def _update(path: str, out: dict) -> None:
+  """Write out's rows into path, in place of the rows of the same model, mode, streams and CPUs."""
+  fields = ("workdir", "down_dims", "res_blocks", "length", "K", "mode", "streams", "cpus")
+  key = lambda r: json.dumps([r.get(f) for f in fields])
+  rows = []
+  if os.path.exists(path):
+    with open(path) as f:
+      new = {key(r) for r in out["rows"]}
+      rows = [r for r in json.load(f).get("rows", []) if key(r) not in new]
+  with open(path, "w") as f:
+    f.write(json.dumps(dict(out, rows=rows + out["rows"]), indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -100,19 +100,20 @@ class UNet1D(nn.Module):
   def __init__(self, p, spec: diffusion.Spec):
     super().__init__()
     self.embed_dim, g, n = spec.time_embed_dim, spec.groups, len(spec.down_dims)
+    self.res_blocks = spec.res_blocks
     self.d0, self.d1 = linear(p["Dense_0"]), linear(p["Dense_1"])
     r = iter(range(100))
     self.down = nn.ModuleList()
     for i in range(n):
-      blocks = [ResBlock(p[f"ResBlock_{next(r)}"], g), ResBlock(p[f"ResBlock_{next(r)}"], g)]
+      blocks = [ResBlock(p[f"ResBlock_{next(r)}"], g) for _ in range(spec.res_blocks)]
       if i < n - 1:
         blocks.append(Conv(p[f"Conv_{i}"], stride=2, padding=1))
       self.down.append(nn.ModuleList(blocks))
-    self.mid = nn.ModuleList([ResBlock(p[f"ResBlock_{next(r)}"], g) for _ in range(2)])
+    self.mid = nn.ModuleList([ResBlock(p[f"ResBlock_{next(r)}"], g) for _ in range(spec.res_blocks)])
     self.up = nn.ModuleList()
     for i in range(n - 1):
-      self.up.append(nn.ModuleList([ConvTranspose(p[f"ConvTranspose_{i}"]), ResBlock(p[f"ResBlock_{next(r)}"], g),
-                                    ResBlock(p[f"ResBlock_{next(r)}"], g)]))
+      self.up.append(nn.ModuleList([ConvTranspose(p[f"ConvTranspose_{i}"])]
+                                   + [ResBlock(p[f"ResBlock_{next(r)}"], g) for _ in range(spec.res_blocks)]))
     self.final = ConvBlock(p["ConvBlock_0"], g)
     self.out = Conv(p[f"Conv_{n - 1}"])
 
@@ -128,16 +129,18 @@ class UNet1D(nn.Module):
     g = torch.cat([temb, cond], dim=-1)
     h = torch.cat([x_t, context], dim=1)
     skips = []
-    for blocks in self.down:
-      h = blocks[1](blocks[0](h, g), g)
+    for i, blocks in enumerate(self.down):
+      for b in blocks[:self.res_blocks]:
+        h = b(h, g)
       skips.append(h)
-      if len(blocks) == 3:
-        h = blocks[2](h)
+      if i < len(self.down) - 1:
+        h = blocks[-1](h)
     for b in self.mid:
       h = b(h, g)
-    for j, (upc, b0, b1) in enumerate(self.up):  # ConvTranspose_0 runs first, on the deepest level
+    for j, (upc, *blocks) in enumerate(self.up):  # ConvTranspose_0 runs first, on the deepest level
       h = torch.cat([upc(h), skips[len(self.up) - 1 - j]], dim=1)
-      h = b1(b0(h, g), g)
+      for b in blocks:
+        h = b(h, g)
     return self.out(self.final(h))
 
 

@@ -8,8 +8,9 @@
   ablation_nocond  AnoF-Diff only: the ablation without the condition, model.diffuse="all": force and
                state diffused together, c dropped, no conditioning
   paper        AnoF-Diff only: paper-scale data and network, for a GPU
-  online       AnoF-Diff only: the streaming detector's network, small enough for p99 <= 5 ms per sample
-               on a 2-core CPU (bench/latency.py), everything else as the default
+  online       AnoF-Diff only: the streaming detector's network (16-32 U-Net), everything else as the
+               default; with rolling-K about 1 ms p99 per sample on one CPU core, 0.7 ms with
+               --config.model.res_blocks=1 (bench/latency.py, docs/online.md)
 
 A task file (configs/socket.py) fixes the task, a method file (configs/conv_ae.py) the method:
 configs/socket.py:smoke is configs/anofdiff.py:task=socket,smoke, and configs/conv_ae.py:task=socket,smoke
@@ -72,6 +73,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   m.kernel_size = hp["kernel_size"]
   m.groups = hp["groups"]
   m.time_embed_dim = hp["time_embed_dim"]
+  m.res_blocks = hp["res_blocks"]  # residual blocks per encoder level, in the middle, per decoder level
 
   c.diffusion = df = ml_collections.ConfigDict()
   df.num_steps = hp["num_steps"]

@@ -16,6 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+
+from anofjax import scoring
 
 TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("threshold", "persistence", "hysteresis", "cusum")
@@ -23,8 +26,33 @@ FIELDS = ("target_per_h", "hours_normal", "false_alarms", "false_alarms_per_h", 
           "detected", "anomalous", "median_delay_s", "stopped_before_onset")
 
 
+DEFAULT_SCORE = dict(timesteps=list(scoring.DEFAULT_TIMESTEPS), error=scoring.DEFAULT_ERROR)
+
+
 def _mode(r: dict) -> str:
-  return "rolling" if r["rolling"] else "full"
+  """"full"/"rolling", then the K noise levels and error where they are not the defaults, the network
+  where it has other than 2 residual blocks per level and the calibration stream where it is not 10
+  min, e.g. "rolling, K=10 norm, 1 block, 60 min calibration"."""
+  out = ["rolling" if r["rolling"] else "full"]
+  s = r.get("score") or {}
+  if "timesteps" in s and dict(timesteps=list(s["timesteps"]), error=s.get("error")) != DEFAULT_SCORE:
+    out.append(f"K={len(s['timesteps'])} {s.get('error')}")
+  net = r.get("network") or {}
+  if net.get("res_blocks", 2) != 2:
+    out.append(f"{net['res_blocks']} block{'s' if net['res_blocks'] > 1 else ''}")
+  if r.get("calibration_minutes", 10.0) != 10.0:
+    out.append(f"{r['calibration_minutes']:g} min calibration")
+  return ", ".join(out)
+
+
+def load(path: str) -> dict:
+  """An online_long result; files written before it recorded its calibration minutes have them in
+  their name (-cal60min) or used the default 10."""
+  with open(path) as f:
+    r = json.load(f)
+  m = re.search(r"-cal([0-9.]+)min\.json$", path)
+  r.setdefault("calibration_minutes", float(m.group(1)) if m else 10.0)
+  return r
 
 
 def rows(results: list[dict]) -> list[dict]:
@@ -53,9 +81,10 @@ def markdown(table: list[dict]) -> str:
   return "\n".join(lines) + "\n"
 
 
-def figure(table: list[dict], path: str, fit: str, skip: set = frozenset()) -> None:
+def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), modes=("full", "rolling")) -> None:
   """Per task: the median delay (top) and the detected share (bottom) against false stops per hour
-  over each rule's level sweep; the levels `fit` calibrated for the target circled."""
+  over each rule's level sweep, for the rows of `modes` but not DETECTOR:MODE in `skip`; the levels
+  `fit` calibrated for the target circled."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
@@ -66,7 +95,7 @@ def figure(table: list[dict], path: str, fit: str, skip: set = frozenset()) -> N
   for col, t in enumerate(tasks):
     top, bottom = axes[0][col], axes[1][col]
     for r in (r for r in table if r["task"] == t and r["fit"] == fit and r["rule"] != "hysteresis"
-              and f"{r['detector']}:{r['mode']}" not in skip):
+              and r["mode"] in modes and f"{r['detector']}:{r['mode']}" not in skip):
       style = dict(ls="-" if r["detector"].startswith("AnoF") else "--", marker=".", lw=1)
       fa = [floor(a["false_stops_per_h"]) for a in r["amoc"]]
       line, = bottom.plot(fa, [a["detected"] / a["anomalous"] for a in r["amoc"]],
@@ -99,8 +128,10 @@ def main(argv=None) -> None:
   ap.add_argument("--figure")
   ap.add_argument("--figure_fit", default="gumbel", help="whose calibrated points the figure marks")
   ap.add_argument("--figure_skip", default="", help="DETECTOR:MODE,... left out of the figure")
+  ap.add_argument("--figure_modes", default="full;rolling", help="the modes drawn, ';'-separated (a variant's "
+                  "mode, e.g. 'rolling, 1 block', has commas)")
   args = ap.parse_args(argv)
-  table = rows([json.load(open(p)) for p in args.paths])
+  table = rows([load(p) for p in args.paths])
   det, _, mode = args.primary.rpartition(":")
   summary = {}
   for r in table:
@@ -114,7 +145,8 @@ def main(argv=None) -> None:
   with open(os.path.join(args.out, "summary.md"), "w") as f:
     f.write(markdown(table))
   if args.figure:
-    figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))))
+    figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))),
+           tuple(args.figure_modes.split(";")))
   print(markdown(table))
 
 

@@ -96,8 +96,8 @@ def test_the_streaming_detector_alarms_exactly_as_the_offline_scan():
 
 def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
   """iid normal scores, runs of 6 s at 100 Hz, levels fitted on 1,000 runs for 5 false alarms per hour,
-  counted on 6,000 fresh runs (10 h): the empirical quantile reaches the target, the Gumbel fit is
-  conservative on these light-tailed maxima and the log-Gumbel fit more so."""
+  counted on 6,000 fresh runs (10 h): the empirical quantile and the GPD fit reach the target, the
+  Gumbel fit is conservative on these light-tailed maxima and the log-Gumbel fit more so."""
   rng = np.random.default_rng(3)
   cal = list(rng.standard_normal((1000, 600)))
   fresh = rng.standard_normal((600, 6000))  # [T, runs]
@@ -108,6 +108,23 @@ def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
       per_h[fit] = a.any(axis=0).sum() / 10.0
     assert 2.5 < per_h["empirical"] < 10.0, (kind, per_h)
     assert per_h["loggumbel"] <= per_h["gumbel"] <= per_h["empirical"] and per_h["gumbel"] > 0.5, (kind, per_h)
+    assert 2.5 < per_h["gpd"] < 10.0, (kind, per_h)
+
+
+def test_gpd_extrapolates_the_level_of_heavy_and_exponential_tailed_maxima_where_gumbel_falls_short():
+  """400 runs' maxima, a per-run chance of 1e-3: Lomax (Pareto II, a heavy tail, like a CUSUM's) and
+  exponential maxima; the true levels are their 0.999 quantiles."""
+  from scipy import stats
+
+  rng = np.random.default_rng(0)
+  heavy, p = stats.lomax.rvs(2.0, size=400, random_state=rng), 1e-3
+  true = stats.lomax.ppf(1 - p, 2.0)  # 30.6
+  assert 0.5 * true < alarms.level_for(heavy, p, "gpd") < 2.0 * true
+  assert alarms.level_for(heavy, p, "gumbel") < 0.3 * true
+  light = rng.exponential(1.0, 400)
+  assert 0.6 * -np.log(p) < alarms.level_for(light, p, "gpd") < 1.5 * -np.log(p)
+  # a chance inside the body of the maxima needs no tail: the empirical quantile
+  assert alarms.level_for(light, 0.5, "gpd") == pytest.approx(np.quantile(light, 0.5))
 
 
 def test_loggumbel_counts_runs_whose_statistic_never_left_zero_as_runs_that_never_alarm():
@@ -131,6 +148,8 @@ def test_calibration_and_rules_refuse_what_has_no_answer():
     alarms.calibrate("threshold", [np.ones(100)] * 3, 100.0, 3600.0)
   with pytest.raises(ValueError, match="needs at least 3"):
     alarms.level_for([1.0, 2.0], 0.01)
+  with pytest.raises(ValueError, match="the gpd fit needs more normal runs"):
+    alarms.level_for([1.0, 2.0, 3.0, 4.0, 5.0], 0.01, "gpd")
   with pytest.raises(ValueError, match="a threshold .* or an alarm rule"):
     online.StreamingDetector(lambda p, w, k: w["force"][:, -1, 0], {}, L, {"force": 1, "state": 0, "cond": 0},
                              threshold=1.0, rule=alarms.Rule("threshold", 1.0))

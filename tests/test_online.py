@@ -34,6 +34,18 @@ def test_buffer_keeps_the_last_l_samples_in_order_with_constant_shape():
   assert det._step._cache_size() == 1  # no recompilation after the first sample
 
 
+@pytest.mark.parametrize("params", [
+    {"gain": jnp.float32(2.0), "offset": jnp.arange(3, dtype=jnp.float32)},  # one dtype: passed as one array
+    {"gain": jnp.float32(2.0), "offset": jnp.arange(3, dtype=jnp.int32)}])  # two: passed as the pytree
+def test_the_step_scores_with_the_params_it_was_given_whether_or_not_they_travel_as_one_array(params):
+  fn = lambda p, w, key: jnp.abs(w["force"][:, -1, 0]) * p["gain"] + p["offset"][2]
+  det = online.StreamingDetector(fn, params, length=2, dims=DIMS, threshold=100.0)
+  det.feed([1.0, 0.0], [0.0], [0.0])
+  out = det.feed([-3.0, 0.0], [0.0], [0.0])
+  assert out["ready"][0] and out["score"][0] == pytest.approx(3.0 * 2.0 + 2.0)
+  assert isinstance(det._params, jax.Array) == (params["offset"].dtype == jnp.float32)
+
+
 def test_alarm_when_the_score_exceeds_the_threshold_for_several_streams():
   det = _detector(n_streams=3, threshold=5.0)
   for _ in range(4):

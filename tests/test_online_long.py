@@ -28,6 +28,15 @@ def test_outcomes_count_onsets_over_normal_hours_and_detection_after_the_onset()
   assert merged["false_alarms"] == 1  # hysteresis holds the alarm through the 0.0 between
 
 
+def test_score_settings_and_calibration_minutes_given_on_the_command_line_name_their_own_result_file():
+  assert online_long.run_tag({}) == online_long.run_tag({}, 10.0) == ""
+  assert online_long.run_tag({"timesteps": (1, 10, 20)}) == "-t1_10_20"
+  assert online_long.run_tag({"timesteps": (1, 90), "error": "norm"}, 60) == "-t1_90-norm-cal60min"
+  assert online_long.run_tag({}, 2.5) == "-cal2.5min"
+  assert online_long.RESULT_FILE.format(mode="rolling", fit="gumbel", tag="-norm") == \
+      "online_long-rolling-gumbel-norm.json"
+
+
 def test_a_killed_scoring_run_resumes_where_it_stopped(tmp_path):
   rng = np.random.default_rng(0)
   recs = [dict(force=rng.standard_normal((n, 2)), state=np.zeros((n, 1)), cond=np.zeros((n, 0)),

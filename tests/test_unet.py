@@ -48,6 +48,19 @@ def test_no_context_and_no_condition_is_allowed():
   assert out.shape == (2, 16, 15)
 
 
+def test_res_blocks_sets_the_residual_blocks_per_level_and_keeps_the_two_block_parameter_names():
+  two = unet.init_params(unet.UNetConfig(6, (16, 32)), jax.random.PRNGKey(0), 16, 9, 9)
+  one_cfg = unet.UNetConfig(6, (16, 32), res_blocks=1)
+  one = unet.init_params(one_cfg, jax.random.PRNGKey(0), 16, 9, 9)
+  blocks = lambda p: sorted(k for k in p if k.startswith("ResBlock_"))
+  assert len(blocks(two)) == 8  # 2 per encoder level (2 levels), 2 in the middle, 2 per decoder level (1)
+  assert len(blocks(one)) == 4
+  assert set(one) - set(blocks(one)) == set(two) - set(blocks(two))
+  out = unet.UNet1D(one_cfg).apply({"params": one}, jnp.ones((2, 16, 6)), jnp.ones((2, 16, 9)), jnp.array([1, 50]),
+                                   jnp.ones((2, 9)))
+  assert out.shape == (2, 16, 6) and np.isfinite(np.asarray(out)).all()
+
+
 def test_window_length_must_divide_by_the_downsampling():
   with pytest.raises(ValueError, match="must be a multiple of 4"):
     unet.check_length(unet.UNetConfig(6, (16, 32, 64)), 30)

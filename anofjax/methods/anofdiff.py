@@ -17,7 +17,7 @@ NAME = "AnoF-Diff"
 # The model's name (eval.json's and the comparison's rows) for each model.diffuse (diffusion.Spec).
 NAMES = {"force": NAME, "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
-                num_steps=100, beta_schedule="cosine")
+                res_blocks=2, num_steps=100, beta_schedule="cosine")
 SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
                       iterative_start=100, iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK,
                       score_dtype="float32")
@@ -34,7 +34,8 @@ LEGACY_SCORE = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
 def hp_from_config(config) -> dict:
   m, d = config.model, config.diffusion
   return dict(diffuse=m.diffuse, down_dims=tuple(m.down_dims), kernel_size=m.kernel_size, groups=m.groups,
-              time_embed_dim=m.time_embed_dim, num_steps=d.num_steps, beta_schedule=d.beta_schedule)
+              time_embed_dim=m.time_embed_dim, res_blocks=m.res_blocks, num_steps=d.num_steps,
+              beta_schedule=d.beta_schedule)
 
 
 def score_from_config(config) -> dict:
@@ -47,7 +48,7 @@ def make_spec(hp: dict, dims: dict, length: int) -> diffusion.Spec:
   return diffusion.Spec(length=length, force_dim=dims["force"], state_dim=dims["state"], cond_dim=dims["cond"],
                         diffuse=hp["diffuse"], num_steps=hp["num_steps"], beta_schedule=hp["beta_schedule"],
                         down_dims=tuple(hp["down_dims"]), kernel_size=hp["kernel_size"], groups=hp["groups"],
-                        time_embed_dim=hp["time_embed_dim"])
+                        time_embed_dim=hp["time_embed_dim"], res_blocks=hp.get("res_blocks", 2))
 
 
 def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
