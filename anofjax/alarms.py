@@ -230,10 +230,10 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
 
 
 def _gpd_level(m: np.ndarray, p: float) -> float:
-  u = float(np.quantile(m, 1.0 - GPD_TAIL))
-  excess = m[m > u] - u
   if p >= GPD_TAIL:  # inside the body of the maxima: no tail model needed
     return float(np.quantile(m, 1.0 - p))
+  u = float(np.quantile(m, 1.0 - GPD_TAIL))
+  excess = m[m > u] - u
   if len(excess) < 3 or np.ptp(excess) == 0:
     raise ValueError(f"{len(excess)} distinct maxima above the {1 - GPD_TAIL:.0%} quantile: the gpd fit needs "
                      f"more normal runs (about {int(np.ceil(12 / GPD_TAIL))}+) or another fit")
