@@ -137,8 +137,7 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
   stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
               false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
-              false_stops_per_h=stops / hours if hours else None, normal_runs_with_alarm=stops,
-              normal_runs=len(norm),
+              false_stops_per_h=stops / hours if hours else None, normal_runs=len(norm),
               detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
               median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
               stopped_before_onset=int(sum(e["early"] for e in anom)),

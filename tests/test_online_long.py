@@ -19,7 +19,7 @@ def test_outcomes_count_onsets_over_normal_hours_and_detection_after_the_onset()
   onset = np.r_[np.zeros(45, bool), np.ones(55, bool)]
   labels = [np.zeros(100, bool)] * 2 + [onset, onset]
   o = online_eval.outcomes(alarms.Rule("threshold", 1.0), normal + anom, labels, rate_hz=100.0)
-  assert o["false_alarms"] == 2 and o["normal_runs_with_alarm"] == 1  # two onsets in the second run
+  assert o["false_alarms"] == 2 and o["false_stops"] == 1  # two onsets in the second run
   assert o["hours_normal"] == pytest.approx(200 / 100 / 3600)
   assert o["false_alarms_per_h"] == pytest.approx(2 / (2 / 3600))
   assert (o["detected"], o["anomalous"], o["stopped_before_onset"]) == (1, 2, 1)
