@@ -1,4 +1,4 @@
-"""AnoF-Diff as pure functions: channel roles, the eps-loss, one-step and iterative reconstruction.
+"""AnoF-Diff as pure functions: channel roles, the eps- or v-loss, one-step and iterative reconstruction.
 
 `Spec` is the typed, frozen description of a model (what the checkpoint must match); everything
 else takes (spec, params, arrays) and returns arrays. Params are a plain pytree
@@ -17,6 +17,7 @@ from anofjax import unet as unet_lib
 
 # "all" keeps its meaning so that checkpoints naming it restore unchanged; the paper's ablation is "joint".
 DIFFUSE = ("force", "joint", "all")
+PREDICTIONS = ("eps", "v")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +31,10 @@ class Spec:
       together [Df + Ds + Dc]; no context, no global conditioning.
     "all": the ablation without c, p(f, x): force and state diffused [Df + Ds]; cond is dropped.
   Every scorer takes its error over all diffused channels.
+  prediction: what the network outputs. "eps": the noise (the paper, Ho et al. 2020). "v": the velocity
+    v = sqrt(ab) eps - sqrt(1 - ab) x0 (Salimans & Ho, 2022), trained on ||v - v_hat||^2: the eps-loss
+    at small t, an x0-loss at large t, where the eps-loss weighs the x0 error by ab / (1 - ab) ~ 0 and
+    the network need not learn which force the state implies. Everything downstream sees eps_hat.
   """
 
   length: int
@@ -44,10 +49,13 @@ class Spec:
   groups: int = 8
   time_embed_dim: int = 64
   res_blocks: int = 2
+  prediction: str = "eps"
 
   def __post_init__(self):
     if self.diffuse not in DIFFUSE:
       raise ValueError(f"model.diffuse must be one of {DIFFUSE}, got {self.diffuse!r}")
+    if self.prediction not in PREDICTIONS:
+      raise ValueError(f"diffusion.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
 
   @property
   def diffused_dim(self) -> int:
@@ -104,18 +112,26 @@ def roles(spec: Spec, batch: dict):
   return jnp.concatenate(parts, axis=-1), jnp.zeros((n, length, 0), f.dtype), jnp.zeros((n, 0), f.dtype)
 
 
-def predict_eps(spec: Spec, net_params, x_t, context, t, cond):
-  """eps_theta(x_t, t | context, cond): [N, L, Dx]."""
+def _net(spec: Spec, net_params, x_t, context, t, cond):
   return unet_lib.UNet1D(spec.unet).apply({"params": net_params}, x_t, context, t, cond)
 
 
-def eps_loss(spec: Spec, net_params, sched: schedule_lib.Schedule, x0, context, cond, key):
-  """The DDPM objective E ||eps - eps_theta(x_t, t)||^2 with t ~ U{1..T}; mean over elements."""
+def predict_eps(spec: Spec, net_params, x_t, context, t, cond):
+  """eps_theta(x_t, t | context, cond): [N, L, Dx], t [N]; from v_hat where spec.prediction is "v"
+  (eps = sqrt(ab) v + sqrt(1 - ab) x_t)."""
+  out = _net(spec, net_params, x_t, context, t, cond)
+  return out if spec.prediction == "eps" else schedule_lib.eps_from_v(spec.schedule(), x_t, t, out)
+
+
+def denoising_loss(spec: Spec, net_params, sched: schedule_lib.Schedule, x0, context, cond, key):
+  """The DDPM objective E ||eps - eps_theta(x_t, t)||^2 with t ~ U{1..T} (spec.prediction "v":
+  E ||v - v_theta(x_t, t)||^2); mean over elements."""
   kt, ke = jax.random.split(key)
   t = jax.random.randint(kt, (x0.shape[0],), 1, sched.num_steps + 1)
   eps = jax.random.normal(ke, x0.shape, x0.dtype)
   x_t = schedule_lib.q_sample(sched, x0, t, eps)
-  return jnp.mean((predict_eps(spec, net_params, x_t, context, t, cond) - eps) ** 2)
+  target = eps if spec.prediction == "eps" else schedule_lib.v_target(sched, x0, t, eps)
+  return jnp.mean((_net(spec, net_params, x_t, context, t, cond) - target) ** 2)
 
 
 def one_step_error(spec: Spec, net_params, sched, x0, context, cond, t, eps, z, *, target: str,

@@ -69,6 +69,18 @@ def q_sample(s: Schedule, x0: jnp.ndarray, t: jnp.ndarray, eps: jnp.ndarray) -> 
   return jnp.sqrt(ab) * x0 + jnp.sqrt(1.0 - ab) * eps
 
 
+def v_target(s: Schedule, x0: jnp.ndarray, t: jnp.ndarray, eps: jnp.ndarray) -> jnp.ndarray:
+  """The velocity v_t = sqrt(ab_t) eps - sqrt(1 - ab_t) x_0 (Salimans & Ho, 2022): [B, ...]."""
+  ab = _bcast(s.alpha_bars[t], x0)
+  return jnp.sqrt(ab) * eps - jnp.sqrt(1.0 - ab) * x0
+
+
+def eps_from_v(s: Schedule, x_t: jnp.ndarray, t: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
+  """The noise implied by x_t and v: eps = sqrt(ab_t) v + sqrt(1 - ab_t) x_t, [B, ...]."""
+  ab = _bcast(s.alpha_bars[t], x_t).astype(v.dtype)
+  return jnp.sqrt(ab) * v + jnp.sqrt(1.0 - ab) * x_t
+
+
 def posterior_coefficients(s: Schedule, t: jnp.ndarray):
   """(c0, ct, var) of q(x_{t-1} | x_t, x_0) = N(c0 x_0 + ct x_t, var), for t >= 1."""
   return s.post_c0[t], s.post_ct[t], s.post_var[t]

@@ -78,6 +78,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   c.diffusion = df = ml_collections.ConfigDict()
   df.num_steps = hp["num_steps"]
   df.beta_schedule = hp["beta_schedule"]
+  df.prediction = hp["prediction"]  # what the network outputs: "eps" (the paper) or "v" (diffusion.Spec)
 
   c.train = t = ml_collections.ConfigDict()
   t.steps = 3000

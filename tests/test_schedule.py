@@ -68,3 +68,20 @@ def test_one_step_error_equals_weighted_eps_error():
   # With the true noise the one-step denoiser lands exactly on the posterior mean.
   np.testing.assert_allclose(schedule.reverse_mean(s, xt, t, eps), schedule.posterior_mean(s, x0, xt, t),
                              atol=2e-5)
+
+
+@pytest.mark.parametrize("kind", ["linear", "cosine"])
+def test_velocity_round_trips_to_the_noise_and_the_clean_window(kind):
+  s = schedule.make_schedule(100, kind)
+  k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+  x0 = jax.random.normal(k1, (5, 16, 3))
+  eps = jax.random.normal(k2, x0.shape)
+  t = jnp.array([1, 10, 50, 90, 100])
+  xt = schedule.q_sample(s, x0, t, eps)
+  v = schedule.v_target(s, x0, t, eps)
+  np.testing.assert_allclose(schedule.eps_from_v(s, xt, t, v), eps, atol=1e-5)
+  ab = s.alpha_bars[t][:, None, None]
+  np.testing.assert_allclose(jnp.sqrt(ab) * xt - jnp.sqrt(1 - ab) * v, x0, atol=1e-5)
+  # At t = T (cosine: ab ~ 0) v is -x0 up to the vanishing noise share: an x0-loss there.
+  if kind == "cosine":
+    np.testing.assert_allclose(v[-1], -x0[-1], atol=3e-3)

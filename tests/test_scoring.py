@@ -1,5 +1,7 @@
 """The parallel scorer: vmap == loop, determinism, the explicit Algorithm-1 form, jit/vmap use."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +9,7 @@ import pytest
 
 from anofjax import diffusion, schedule, scoring
 from anofjax.data import scaling
+from anofjax.methods import anofdiff
 
 
 def _setup(diffuse="force", L=16, n=5):
@@ -72,6 +75,27 @@ def test_channel_roles_of_each_diffuse_value():
     assert shapes[d][2][-1] == sp.global_cond_dim
   assert shapes == {"force": ((5, 16, 6), (5, 16, 9), (5, 3)), "joint": ((5, 16, 18), (5, 16, 0), (5, 0)),
                     "all": ((5, 16, 15), (5, 16, 0), (5, 0))}
+
+
+def test_a_velocity_network_is_read_as_the_noise_it_implies():
+  """prediction "v": the same network output o means eps_hat = sqrt(ab) o + sqrt(1 - ab) x_t; an
+  unknown prediction is refused and an old recipe without one restores as "eps"."""
+  spec, params, w = _setup("force")
+  spec_v = dataclasses.replace(spec, prediction="v")
+  x0, ctx, c = diffusion.roles(spec, scaling.apply_windows(params["scaler"], w))
+  t = jnp.array([1, 30, 60, 90, 100])
+  sched = spec.schedule()
+  eps = jax.random.normal(jax.random.PRNGKey(2), x0.shape)
+  xt = schedule.q_sample(sched, x0, t, eps)
+  predict = jax.jit(diffusion.predict_eps, static_argnums=0)
+  out = predict(spec, params["net"], xt, ctx, t, c)
+  ab = sched.alpha_bars[t][:, None, None]
+  np.testing.assert_allclose(predict(spec_v, params["net"], xt, ctx, t, c), jnp.sqrt(ab) * out + jnp.sqrt(1 - ab) * xt,
+                             atol=1e-5)
+  with pytest.raises(ValueError, match=r"diffusion.prediction must be one of \('eps', 'v'\), got 'x0'"):
+    dataclasses.replace(spec, prediction="x0")
+  hp = {k: v for k, v in anofdiff.DEFAULTS.items() if k != "prediction"}
+  assert anofdiff.make_spec(hp, {"force": 6, "state": 9, "cond": 3}, 16).prediction == "eps"
 
 
 def test_an_unknown_diffuse_value_is_refused():

@@ -113,7 +113,8 @@ def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):
   assert set(rows["parallel"]["by_kind"]) <= {"push", "push_state", "obstruction", "missing"}
 
 
-def test_tiny_model_separates_obvious_anomalies(tmp_path):
+@pytest.mark.parametrize("prediction", ["eps", "v"])
+def test_tiny_model_separates_obvious_anomalies(tmp_path, prediction):
   """A few hundred steps on data where force follows state; anomalies break that relation."""
   from anofjax import detectors, evaluation
 
@@ -124,7 +125,9 @@ def test_tiny_model_separates_obvious_anomalies(tmp_path):
   cfg.train.warmup_steps, cfg.train.learning_rate, cfg.train.ema_decay = 30, 3e-3, 0.9
   cfg.data.task = "toy"
   cfg.eval.iterative_windows, cfg.eval.iterative_start = 0, 20
+  cfg.diffusion.prediction = prediction
   model, state, scaler = train_lib.train(cfg, str(tmp_path), splits, progress=False)
+  assert model.recipe["hp"]["prediction"] == prediction
   det = detectors.NeuralDetector(model, {"net": state.ema_params, "scaler": scaler})
   rows = evaluation.evaluate(cfg, det, splits, progress=False)
   for r in rows:

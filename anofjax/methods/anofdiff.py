@@ -1,4 +1,4 @@
-"""AnoF-Diff (and its diffusion ablation) as a `Model`: eps-loss training, parallel and iterative scores.
+"""AnoF-Diff (and its diffusion ablation) as a `Model`: eps- or v-loss training, parallel and iterative scores.
 
 Its hyper-parameters are what defines the network and the diffusion (config.model, config.diffusion),
 stored with a checkpoint; how it scores (config.eval: K timesteps, target, chunk, dtype, the iterative
@@ -17,7 +17,7 @@ NAME = "AnoF-Diff"
 # The model's name (eval.json's and the comparison's rows) for each model.diffuse (diffusion.Spec).
 NAMES = {"force": NAME, "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
 DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
-                res_blocks=2, num_steps=100, beta_schedule="cosine")
+                res_blocks=2, num_steps=100, beta_schedule="cosine", prediction="eps")
 SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
                       iterative_start=100, iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK,
                       score_dtype="float32")
@@ -35,7 +35,7 @@ def hp_from_config(config) -> dict:
   m, d = config.model, config.diffusion
   return dict(diffuse=m.diffuse, down_dims=tuple(m.down_dims), kernel_size=m.kernel_size, groups=m.groups,
               time_embed_dim=m.time_embed_dim, res_blocks=m.res_blocks, num_steps=d.num_steps,
-              beta_schedule=d.beta_schedule)
+              beta_schedule=d.beta_schedule, prediction=d.get("prediction", "eps"))
 
 
 def score_from_config(config) -> dict:
@@ -48,7 +48,8 @@ def make_spec(hp: dict, dims: dict, length: int) -> diffusion.Spec:
   return diffusion.Spec(length=length, force_dim=dims["force"], state_dim=dims["state"], cond_dim=dims["cond"],
                         diffuse=hp["diffuse"], num_steps=hp["num_steps"], beta_schedule=hp["beta_schedule"],
                         down_dims=tuple(hp["down_dims"]), kernel_size=hp["kernel_size"], groups=hp["groups"],
-                        time_embed_dim=hp["time_embed_dim"], res_blocks=hp.get("res_blocks", 2))
+                        time_embed_dim=hp["time_embed_dim"], res_blocks=hp.get("res_blocks", 2),
+                        prediction=hp.get("prediction", "eps"))
 
 
 def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
@@ -60,7 +61,7 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
 
   def loss(params, batch, key):
     x0, ctx, c = diffusion.roles(spec, batch)
-    return diffusion.eps_loss(spec, params, sched, x0, ctx, c, key)
+    return diffusion.denoising_loss(spec, params, sched, x0, ctx, c, key)
 
   one_step = functools.partial(scoring.parallel_scores, spec, target=score["target"], chunk=score["score_chunk"],
                                dtype=score["score_dtype"])
