@@ -111,7 +111,7 @@ def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], tau
   return out
 
 
-def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None) -> dict:
+def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None, magnitudes=None) -> dict:
   """The online outcome of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
 
   false_alarms: alarm onsets in normal episodes (a monitor that keeps watching), per hour of them;
@@ -119,21 +119,27 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
   stops each at most once: the rate alarms.calibrate targets); detected: an alarm at or after the
   onset; stopped_before_onset: the first alarm came before it (a still-normal run stopped).
   kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind
-    {kind: [detected, n]}.
+    {kind: [detected, n]} and anomalous_runs, one record per anomalous episode: kind, detected,
+    delay_s, early and peak, the largest D from the onset on over the rule's level (below 1: missed
+    by that factor); with magnitudes ([E], e.g. a push's force in N), its magnitude too.
   """
-  per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(alarms.run_many(rule, scores), labels)]
+  ran = alarms.run_many(rule, scores)
+  per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(ran, labels)]
   s = online.summarize(per)
   anom = [e for e in per if e["anomalous"]]
   norm = [e for e in per if not e["anomalous"]]
   hours = sum(e["duration_s"] for e in norm) / 3600.0
   fa = sum(e["false_alarms"] for e in norm)
-  by_kind = {}
+  by_kind, records = {}, []
   if kinds is not None:
-    for e, kd in zip(per, kinds):
+    for i, (e, kd) in enumerate(zip(per, kinds)):
       if e["anomalous"]:
         hit = by_kind.setdefault(str(kd), [0, 0])
         hit[0] += int(e["detected"])
         hit[1] += 1
+        records.append(dict(kind=str(kd), detected=e["detected"], delay_s=e["delay_s"], early=e["early"],
+                            peak=_peak(ran[i][1], labels[i], rule.level),
+                            **({} if magnitudes is None else {"magnitude": float(magnitudes[i])})))
   stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
               false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
@@ -141,7 +147,16 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
               detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
               median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
               stopped_before_onset=int(sum(e["early"] for e in anom)),
-              **({"detected_by_kind": by_kind} if kinds is not None else {}))
+              **({"detected_by_kind": by_kind, "anomalous_runs": records} if kinds is not None else {}))
+
+
+def _peak(d: np.ndarray, label: np.ndarray, level: float) -> float | None:
+  """The largest D [T] from the episode's onset on, over the level (None where there is no ratio)."""
+  after = np.asarray(d, np.float64)[int(np.flatnonzero(label)[0]):]
+  after = after[np.isfinite(after)]
+  if not after.size or not np.isfinite(level) or level <= 0:
+    return None
+  return float(after.max() / level)
 
 
 def sweep_levels(maxima: np.ndarray, n: int = 24) -> np.ndarray:
@@ -166,11 +181,11 @@ def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) 
 
 def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
                target_per_h: float = 1.0, fit: str = "gumbel", k: int = 3, n: int = 5, ref_quantile: float = 0.95,
-               low_quantile: float = 0.9, sweep: bool = False, episode_kinds=None) -> dict:
+               low_quantile: float = 0.9, sweep: bool = False, episode_kinds=None, episode_magnitudes=None) -> dict:
   """{kind: params, target_per_h, outcomes (see `outcomes`)[, amoc]}: each alarm rule calibrated on the
   normal runs' scores `cal_scores` for `target_per_h` false alarms per hour (alarms.calibrate), then run
-  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve; episode_kinds: see
-  `outcomes`."""
+  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve; episode_kinds and
+  episode_magnitudes: see `outcomes`."""
   out = {}
   for kind in kinds:
     if kind not in alarms.KINDS:
@@ -179,7 +194,7 @@ def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kin
                             **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
                             low_quantile=low_quantile)
     out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit,
-                     **outcomes(rule, scores, labels, rate_hz, episode_kinds))
+                     **outcomes(rule, scores, labels, rate_hz, episode_kinds, episode_magnitudes))
     if sweep:
       probe = alarms.Rule("threshold") if kind == "hysteresis" else rule
       out[kind]["amoc"] = amoc(rule, sweep_levels(alarms.run_maxima(probe, cal_scores)), scores, labels, rate_hz)

@@ -124,7 +124,8 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   rate = float(test.meta["rate_hz"])
 
   hp = restored.meta.get("recipe", {}).get("hp", {})
-  network = dict(down_dims=hp["down_dims"], res_blocks=hp.get("res_blocks", 2)) if "down_dims" in hp else None
+  network = (dict(down_dims=hp["down_dims"], res_blocks=hp.get("res_blocks", 2), prediction=hp.get("prediction", "eps"))
+             if "down_dims" in hp else None)
   result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, network=network,
                 target_per_h=target_per_h, fit=fit, rate_hz=rate, calibration_minutes=calibration_minutes,
                 calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
@@ -132,8 +133,10 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   ready = np.isfinite(flat_s)  # NaN: not ready; +inf (bad data) would be an alarm, none in simulation
   result["window_auroc"] = float(metrics.roc_auc_score(flat_y[ready], flat_s[ready]))  # every ready window, stride 1
   episode_kinds = list(anom.episode_kind) + ["normal"] * stream.num_episodes
+  magnitudes = list(anom.anomaly_magnitude) + [0.0] * stream.num_episodes
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
-                                          low_quantile, sweep=True, episode_kinds=episode_kinds)
+                                          low_quantile, sweep=True, episode_kinds=episode_kinds,
+                                          episode_magnitudes=magnitudes)
   name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit, tag=run_tag(score, calibration_minutes))
   with open(os.path.join(workdir, name), "w") as f:
     json.dump(result, f, indent=1)

@@ -6,7 +6,8 @@ python scripts/online_summary.py --out results/online --figure docs/online-amoc.
 Writes OUT/summary.json ({task: {"RULE, FIT fit": target_per_h, hours_normal, false_alarms,
 false_alarms_per_h, false_stops, false_stops_per_h, detected, anomalous, median_delay_s,
 stopped_before_onset, ...}} of the primary DETECTOR:MODE), OUT/all.json (every file's rows) and
-OUT/summary.md (a table of every row); --figure: the AMOC curves (the median detection delay and the
+OUT/summary.md (a table of every row), OUT/missed.md (the threshold rule's runs of each kind, detected
+or missed, by magnitude, where the files record them); --figure: the AMOC curves (the median detection delay and the
 detected share against false stops per hour, over each rule's level sweep), --figure_fit's
 calibrated levels circled, a column per task (hysteresis first alarms where threshold does: not drawn).
 """
@@ -31,8 +32,8 @@ DEFAULT_SCORE = dict(timesteps=list(scoring.DEFAULT_TIMESTEPS), error=scoring.DE
 
 def _mode(r: dict) -> str:
   """"full"/"rolling", then the K noise levels and error where they are not the defaults, the network
-  where it has other than 2 residual blocks per level and the calibration stream where it is not 10
-  min, e.g. "rolling, K=10 norm, 1 block, 60 min calibration"."""
+  where it has other than 2 residual blocks per level or predicts v, and the calibration stream where
+  it is not 10 min, e.g. "rolling, K=10 norm, 1 block, v-prediction, 60 min calibration"."""
   out = ["rolling" if r["rolling"] else "full"]
   s = r.get("score") or {}
   if "timesteps" in s and dict(timesteps=list(s["timesteps"]), error=s.get("error")) != DEFAULT_SCORE:
@@ -40,6 +41,8 @@ def _mode(r: dict) -> str:
   net = r.get("network") or {}
   if net.get("res_blocks", 2) != 2:
     out.append(f"{net['res_blocks']} block{'s' if net['res_blocks'] > 1 else ''}")
+  if net.get("prediction", "eps") != "eps":
+    out.append(f"{net['prediction']}-prediction")
   if r.get("calibration_minutes", 10.0) != 10.0:
     out.append(f"{r['calibration_minutes']:g} min calibration")
   return ", ".join(out)
@@ -61,7 +64,8 @@ def rows(results: list[dict]) -> list[dict]:
     for rule, o in r["rules"].items():
       out.append(dict(task=r["task"], detector=r["detector"], mode=_mode(r), rule=rule, describe=o["rule"],
                       **{k: o[k] for k in FIELDS + ("normal_runs", "delay_p90_s", "detected_by_kind")},
-                      fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"]))
+                      fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"],
+                      anomalous_runs=o.get("anomalous_runs")))
   order = lambda x: (TASKS.index(x["task"]) if x["task"] in TASKS else 9, not x["detector"].startswith("AnoF"),
                      x["detector"], x["mode"], x["fit"], KINDS.index(x["rule"]) if x["rule"] in KINDS else 9)
   return sorted(out, key=order)
@@ -78,6 +82,23 @@ def markdown(table: list[dict]) -> str:
                  f"{r['false_stops']} in {r['hours_normal']:.2f} h: {r['false_stops_per_h']:.2f} | "
                  f"{r['false_alarms_per_h']:.2f} | {r['detected']}/{r['anomalous']} | {delay} | "
                  f"{r['stopped_before_onset']}/{r['anomalous']} | {kinds} |")
+  return "\n".join(lines) + "\n"
+
+
+def missed(table: list[dict], rule: str = "threshold") -> str:
+  """Per row of `rule` whose result records its runs: each kind's runs, detected or not, by magnitude
+  (pushes: N; obstructions: how little room is left, 0-1), with the peak D over the level of the missed."""
+  lines = ["| task | detector | score | fit | kind | detected (magnitude) | missed (magnitude: peak / level) |",
+           "|---|---|---|---|---|---|---|"]
+  for r in table:
+    if r["rule"] != rule or not r.get("anomalous_runs"):
+      continue
+    for kind in sorted({a["kind"] for a in r["anomalous_runs"]}):
+      runs = sorted((a for a in r["anomalous_runs"] if a["kind"] == kind), key=lambda a: a.get("magnitude", 0.0))
+      hit = ", ".join(f"{a.get('magnitude', 0.0):.3g}" for a in runs if a["detected"]) or "–"
+      miss = ", ".join(f"{a.get('magnitude', 0.0):.3g}: {a['peak']:.2f}" if a["peak"] is not None
+                       else f"{a.get('magnitude', 0.0):.3g}" for a in runs if not a["detected"]) or "–"
+      lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['fit']} | {kind} | {hit} | {miss} |")
   return "\n".join(lines) + "\n"
 
 
@@ -144,6 +165,8 @@ def main(argv=None) -> None:
     json.dump(table, f, indent=1)
   with open(os.path.join(args.out, "summary.md"), "w") as f:
     f.write(markdown(table))
+  with open(os.path.join(args.out, "missed.md"), "w") as f:
+    f.write(missed(table))
   if args.figure:
     figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))),
            tuple(args.figure_modes.split(";")))

@@ -69,7 +69,7 @@ def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
   s = inference.load(workdir)
   recipe = s.meta["recipe"]
   spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
-  timesteps = tuple(s.score["timesteps"])
+  timesteps = scoring.PAPER_TIMESTEPS  # the candidates pool the paper's ten levels, whatever the default
   splits = sources.load_splits(config.data, progress=False)
   rng = np.random.default_rng(seed)
   pick = lambda w: w.take(np.sort(rng.choice(len(w), windows, replace=False))) if 0 < windows < len(w) else w

@@ -24,6 +24,13 @@ def test_outcomes_count_onsets_over_normal_hours_and_detection_after_the_onset()
   assert o["false_alarms_per_h"] == pytest.approx(2 / (2 / 3600))
   assert (o["detected"], o["anomalous"], o["stopped_before_onset"]) == (1, 2, 1)
   assert o["median_delay_s"] == pytest.approx(0.08)  # first alarm 53 - onset 45
+  kinds = ["normal", "normal", "push", "missing"]
+  runs = online_eval.outcomes(alarms.Rule("threshold", 1.0), normal + anom, labels, 100.0, kinds,
+                              magnitudes=[0.0, 0.0, 12.0, 0.0])["anomalous_runs"]
+  assert [(r["kind"], r["detected"], r["early"], r["magnitude"]) for r in runs] == \
+      [("push", True, False, 12.0), ("missing", False, True, 0.0)]
+  assert runs[0]["delay_s"] == pytest.approx(0.08) and runs[0]["peak"] == pytest.approx(2.0)
+  assert runs[1]["peak"] == pytest.approx(0.0)  # nothing above 0 after its onset: missed by any level
   merged = online_eval.outcomes(alarms.Rule("hysteresis", 1.0, low=-1.0), normal, labels[:2], 100.0)
   assert merged["false_alarms"] == 1  # hysteresis holds the alarm through the 0.0 between
 
