@@ -118,7 +118,7 @@ def resume(workdir: str, save_every: int, state, config: dict):
 # with another value.
 NOT_DEFINING = ("data.workers", "train.log_every", "train.save_every")
 # Defining settings added later, with the value every config saved before them had.
-LEGACY_DEFINING = {"data.sim_version": 1, "data.sim_noise": 1.0}
+LEGACY_DEFINING = {"data.sim_version": 1, "data.sim_noise": 1.0, "data.state_scaling": "minmax"}
 
 
 def check_same_config(saved: dict, current: dict, workdir: str) -> None:

@@ -10,6 +10,7 @@ import math
 import ml_collections
 
 from anofjax import diffusion, scoring, sim
+from anofjax.data import scaling
 
 
 class ConfigError(ValueError):
@@ -109,6 +110,10 @@ def validate(config: ml_collections.ConfigDict) -> None:
   error = _get(config, "eval.error")
   if error is not None and error not in scoring.ERRORS:
     raise ConfigError(f"config.eval.error = {error!r}: must be 'squared' or 'norm' (the paper's)")
+  state_scaling = _get(config, "data.state_scaling")
+  if state_scaling is not None and state_scaling not in scaling.KINDS:
+    raise ConfigError(f"config.data.state_scaling = {state_scaling!r}: must be one of {scaling.KINDS} "
+                      "(anofjax/data/scaling.py)")
   diffuse = _get(config, "model.diffuse")
   if diffuse is not None and _get(config, "model.method") == "anofdiff" and diffuse not in diffusion.DIFFUSE:
     raise ConfigError(f"config.model.diffuse = {diffuse!r}: must be one of {diffusion.DIFFUSE} ('force': "

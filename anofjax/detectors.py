@@ -103,7 +103,7 @@ class FittedDetector:
       return cls.restore(config, workdir)
     key = config.model.method
     w = splits["train"]
-    scaler = scaling.fit_windows(w.force, w.state, w.cond)
+    scaler = scaling.fit_windows(w.force, w.state, w.cond, config.data.get("state_scaling", "minmax"))
     scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, w.roles()).items()}
     hp = methods.hp_from_config(config)
     fitted = methods.module(key).fit(hp, scaled, config.train.seed)

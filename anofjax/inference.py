@@ -33,7 +33,8 @@ class Scorer:
 
   fn: (params, windows, key) -> scores [N], on raw windows force [N, L, Df], state [N, L, Ds], cond
     [N, Dc]; pure, jit/vmap-compatible; a window with a NaN/inf sample scores +inf.
-  params: {"net": EMA network params, "scaler": min-max constants}, the first argument of fn.
+  params: {"net": EMA network params, "scaler": scaling constants (anofjax/data/scaling.py)}, the first
+    argument of fn.
   model: the method's Model (None for a method fitted by its own library).
   name: which of the method's scorers fn is (e.g. AnoF-Diff's "parallel").
   score: the score settings fn was built with (e.g. {"timesteps": [1, 10, ...], ...}).

@@ -127,7 +127,8 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   network = (dict(down_dims=hp["down_dims"], res_blocks=hp.get("res_blocks", 2), prediction=hp.get("prediction", "eps"))
              if "down_dims" in hp else None)
   result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, network=network,
-                target_per_h=target_per_h, fit=fit, rate_hz=rate, calibration_minutes=calibration_minutes,
+                state_scaling=dc.get("state_scaling", "minmax"), target_per_h=target_per_h, fit=fit, rate_hz=rate,
+                calibration_minutes=calibration_minutes,
                 calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
   flat_s, flat_y = np.concatenate(scores), np.concatenate(labels)
   ready = np.isfinite(flat_s)  # NaN: not ready; +inf (bad data) would be an alarm, none in simulation

@@ -132,7 +132,8 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   model = methods.from_config(config, dims)
   tx = make_optimizer(tc)
   key = jax.random.PRNGKey(tc.seed)
-  scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond)
+  scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond,
+                               config.data.get("state_scaling", "minmax"))
   mesh = sharding.make_mesh(config.parallel.devices)
   sharding.check_divisible(tc.batch_size, mesh, "train.batch_size")
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))

@@ -51,6 +51,7 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   d.n_test = 5000
   d.anomalous_fraction = 0.6  # normal : anomalous = 2 : 3
   d.workers = 0  # simulation processes; 0 = all cores
+  d.state_scaling = "minmax"  # or "quantile": the state through its training CDF (anofjax/data/scaling.py)
   d.episodes = ml_collections.ConfigDict({"train": (50, 0), "calibration": (20, 0), "test": (20, 40)})
   if task in REAL:
     d.window = REAL[task]["window"]

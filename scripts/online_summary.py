@@ -32,8 +32,9 @@ DEFAULT_SCORE = dict(timesteps=list(scoring.DEFAULT_TIMESTEPS), error=scoring.DE
 
 def _mode(r: dict) -> str:
   """"full"/"rolling", then the K noise levels and error where they are not the defaults, the network
-  where it has other than 2 residual blocks per level or predicts v, and the calibration stream where
-  it is not 10 min, e.g. "rolling, K=10 norm, 1 block, v-prediction, 60 min calibration"."""
+  where it has other than 2 residual blocks per level or predicts v, the state scaling where it is not
+  min-max, and the calibration stream where it is not 10 min, e.g. "rolling, K=10 norm, 1 block,
+  v-prediction, quantile state, 60 min calibration"."""
   out = ["rolling" if r["rolling"] else "full"]
   s = r.get("score") or {}
   if "timesteps" in s and dict(timesteps=list(s["timesteps"]), error=s.get("error")) != DEFAULT_SCORE:
@@ -43,6 +44,8 @@ def _mode(r: dict) -> str:
     out.append(f"{net['res_blocks']} block{'s' if net['res_blocks'] > 1 else ''}")
   if net.get("prediction", "eps") != "eps":
     out.append(f"{net['prediction']}-prediction")
+  if r.get("state_scaling", "minmax") != "minmax":
+    out.append(f"{r['state_scaling']} state")
   if r.get("calibration_minutes", 10.0) != 10.0:
     out.append(f"{r['calibration_minutes']:g} min calibration")
   return ", ".join(out)

@@ -63,6 +63,7 @@ def _copy(src, dst) -> str:
     ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'joint', 'all')"),
     ("data.sim_version", 3, "config.data.sim_version = 3: the simulation has versions 1, 2 (the latest: 2)"),
     ("data.sim_noise", 0.0, "config.data.sim_noise = 0.0: must be > 0"),
+    ("data.state_scaling", "rank", "config.data.state_scaling = 'rank': must be one of ('minmax', 'quantile')"),
 ])
 def test_a_config_value_out_of_range_is_refused_before_any_work(tmp_path, key, value, says):
   """train.steps=0 used to exit 0 with an eval.json of an untrained network, batch_size=0 to fail with

@@ -110,6 +110,7 @@ def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_
     onsets += int((a & ~np.r_[False, a[:-1]]).sum())
   assert out["hours_normal"] == pytest.approx(len(stream.label) / 100 / 3600)
   assert out["false_alarms"] == onsets > 0
+  assert result["network"]["prediction"] == "eps" and result["state_scaling"] == "minmax"
   assert out["false_alarms_per_h"] == pytest.approx(onsets / out["hours_normal"])
   rates = [a["false_alarms_per_h"] for a in out["amoc"]]
   assert rates == sorted(rates, reverse=True)  # a higher level never alarms more

@@ -57,6 +57,27 @@ def test_killed_run_resumes_to_the_same_parameters(tmp_path):
   assert [r["step"] for r in log] == [2, 4, 6] and all(np.isfinite(r["loss"]) for r in log)
 
 
+def test_a_quantile_scaled_state_is_checkpointed_with_its_knots_and_restores_to_the_same_scores(tmp_path):
+  import dataclasses
+
+  # a skewed state (most of it near 0), where the quantile map is far from the linear one
+  splits = {k: dataclasses.replace(w, state=w.state ** 3) for k, w in _toy_splits().items()}
+  cfg = _tiny(socket_config.get_config())
+  cfg.data.state_scaling = "quantile"
+  model, state, scaler = train_lib.train(cfg, str(tmp_path), splits, progress=False)
+  restored = checkpoint.restore(str(tmp_path))
+  assert restored["meta"]["config"]["data"]["state_scaling"] == "quantile"
+  np.testing.assert_array_equal(restored["params"]["scaler"]["state"]["knots"], scaler["state"]["knots"])
+  assert "knots" not in restored["params"]["scaler"]["force"]
+  w = splits["test"].roles()
+  fn = scoring.make_parallel_score_fn(anofdiff.make_spec(model.recipe["hp"], model.recipe["dims"], 16))
+  live = fn({"net": state.ema_params, "scaler": scaler}, w, jax.random.PRNGKey(0))
+  np.testing.assert_allclose(fn(restored["params"], w, jax.random.PRNGKey(0)), live, rtol=1e-5)
+  # min-max scaling of the same state scores differently: the knots are used, not ignored
+  plain = dict(scaler, state={k: v for k, v in scaler["state"].items() if k != "knots"})
+  assert not np.allclose(fn({"net": state.ema_params, "scaler": plain}, w, jax.random.PRNGKey(0)), live, rtol=1e-2)
+
+
 def test_workdir_of_another_config_is_refused(tmp_path):
   splits = _toy_splits()
   train_lib.train(_tiny(socket_config.get_config()), str(tmp_path), splits, progress=False)

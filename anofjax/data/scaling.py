@@ -1,35 +1,81 @@
-"""Min-max scaling to [-1, 1], fitted on training windows only.
+"""Scaling of each role to about [-1, 1], fitted on training windows only.
 
-The constants are a plain pytree ({"lo": [D], "hi": [D]} per role) that travels inside the scorer's
-params, so raw sensor units go in and nothing outside the params is needed to score.
+"minmax" maps each channel's training range linearly onto [-1, 1]. "quantile" (inputs only: the state)
+maps it through its training distribution, a piecewise-linear CDF on QUANTILE_KNOTS knots, extended
+linearly beyond the range: a pose that spends seconds within millimetres of the object and moves
+through decimetres in between keeps its millimetres, which the linear map squeezes into 1 % of the
+range. Each knot mixes in 1 / MAX_GAIN of the evenly spaced one, so no segment is more than MAX_GAIN
+times steeper than the linear map (a channel parked at one value would otherwise amplify its jitter
+without bound).
+
+The constants are a plain pytree ({"lo": [D], "hi": [D]} per role, plus "knots": [K, D] in [0, 1] for a
+quantile map) that travels inside the scorer's params, so raw sensor units go in and nothing outside
+the params is needed to score.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 # A channel that never varies in training (e.g. a fixed bolt height) would divide by ~0.
 MIN_RANGE = 1e-6
+KINDS = ("minmax", "quantile")
+QUANTILE_KNOTS = 33
+MAX_GAIN = 20.0
 
 
-def fit(x: np.ndarray) -> dict:
-  """Per-channel range of x [..., D] -> {"lo": [D], "hi": [D]} (float32)."""
+def fit(x: np.ndarray, kind: str = "minmax") -> dict:
+  """Per-channel constants of x [..., D]: {"lo": [D], "hi": [D]} (float32), and "knots" [K, D] for
+  kind="quantile"."""
+  if kind not in KINDS:
+    raise ValueError(f"unknown scaling {kind!r}; use one of {KINDS}")
   d = x.shape[-1]
   flat = np.asarray(x, np.float64).reshape(-1, d) if d else np.zeros((0, 0))
   if flat.shape[0] == 0:
     return {"lo": np.zeros(x.shape[-1], np.float32), "hi": np.ones(x.shape[-1], np.float32)}
-  return {"lo": flat.min(0).astype(np.float32), "hi": flat.max(0).astype(np.float32)}
+  lo, hi = flat.min(0), flat.max(0)
+  out = {"lo": lo.astype(np.float32), "hi": hi.astype(np.float32)}
+  if kind == "quantile":
+    out["knots"] = quantile_knots((flat - lo) / np.maximum(hi - lo, MIN_RANGE)).astype(np.float32)
+  return out
 
 
-def fit_windows(force: np.ndarray, state: np.ndarray, cond: np.ndarray) -> dict:
-  return {"force": fit(force), "state": fit(state), "cond": fit(cond)}
+def quantile_knots(u: np.ndarray, k: int = QUANTILE_KNOTS, max_gain: float = MAX_GAIN) -> np.ndarray:
+  """[k, D] increasing knots from 0 to 1 of u [N, D] (the channels min-max mapped onto [0, 1]): each
+  the (1 - 1 / max_gain) : 1 / max_gain mix of u's quantile and the evenly spaced knot, so no gap is
+  narrower than 1 / max_gain of the linear map's. A channel narrower than MIN_RANGE gets the evenly
+  spaced knots: the min-max map."""
+  a, even = 1.0 / max_gain, np.linspace(0.0, 1.0, k)[:, None]
+  q = np.quantile(u, even[:, 0], axis=0)
+  q = np.where(q[-1] > 0, q / np.where(q[-1] > 0, q[-1], 1.0), even)  # a channel narrower than MIN_RANGE
+  return (1.0 - a) * q + a * even
+
+
+def fit_windows(force: np.ndarray, state: np.ndarray, cond: np.ndarray, state_kind: str = "minmax") -> dict:
+  """Constants per role; the force is always min-max (it is what the diffusion noises)."""
+  return {"force": fit(force), "state": fit(state, state_kind), "cond": fit(cond)}
 
 
 def apply(s: dict, x):
   """Map x [..., D] from the fitted range to [-1, 1] (values outside the range go beyond it)."""
   rng = jnp.maximum(s["hi"] - s["lo"], MIN_RANGE)
+  if "knots" in s:
+    return jax.vmap(_cdf, in_axes=(-1, 1), out_axes=-1)((x - s["lo"]) / rng, s["knots"])
   return 2.0 * (x - s["lo"]) / rng - 1.0
+
+
+def _cdf(x, knots):
+  """One channel x [...] (min-max mapped onto [0, 1]) through knots [K]: -1 .. 1 inside, the end
+  segments' slopes outside. A sum of clipped ramps, one per segment, rather than a search: elementwise,
+  so it fuses into the streaming step."""
+  width = knots[1:] - knots[:-1]
+  slope = (2.0 / (knots.shape[0] - 1)) / width
+  d = x[..., None] - knots[:-1]
+  inside = jnp.sum(slope * jnp.clip(d, 0.0, width), axis=-1)
+  return (-1.0 + inside + slope[0] * jnp.minimum(x - knots[0], 0.0)
+          + slope[-1] * jnp.maximum(x - knots[-1], 0.0))
 
 
 def apply_windows(s: dict, windows: dict) -> dict:
@@ -39,7 +85,7 @@ def apply_windows(s: dict, windows: dict) -> dict:
 
 def to_json(s: dict) -> dict:
   """Plain lists, for the checkpoint's JSON item (orbax cannot store zero-size arrays, e.g. Dc = 0)."""
-  return {role: {k: [float(v) for v in np.asarray(a)] for k, a in d.items()} for role, d in s.items()}
+  return {role: {k: np.asarray(a, np.float64).tolist() for k, a in d.items()} for role, d in s.items()}
 
 
 def from_json(j: dict) -> dict:

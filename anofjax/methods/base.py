@@ -5,8 +5,8 @@ checkpoints, resume), and evaluation scores every Model the same way, so a new m
 with a `build(hp, dims, length) -> Model` function (anofjax/methods/__init__.py). A method fitted by
 its own library (iForest) defines fit / score over the same batches instead.
 
-Batches are dicts of *min-max scaled* arrays (scaling is fitted on training windows by the trainer and
-travels inside the scorer's params, see anofjax/scoring.py):
+Batches are dicts of *scaled* arrays (anofjax/data/scaling.py: min-max, the state optionally by its
+quantiles; fitted on training windows by the trainer, it travels inside the scorer's params):
 
   force [B, L, Df]   the sensed channels
   state [B, L, Ds]   the robot state series (Ds may be 0)
