@@ -1,7 +1,5 @@
-"""Simulation version 2: hand-like pushes, the protective stop, missing contacts, the wrist sensor; and
-version 1 kept byte for byte."""
-
-import hashlib
+"""Simulation version 2: hand-like pushes, the protective stop, missing contacts, the wrist sensor.
+(Both versions' bytes: test_sim_bytes.py.)"""
 
 import numpy as np
 import pytest
@@ -9,24 +7,6 @@ import pytest
 from anofjax.data import episodes, windows
 from anofjax.sim import generate, runner, sensor, tasks, version2
 from anofjax.sim.tasks import nut as nut_task
-
-# sha256 of generate(task, 1 normal, 3 anomalous, seed 9, version 1), recorded before version 2 existed.
-V1_SHA256 = {
-    "placement": "dd634a2330dbdfc3de607c9829215c4ff0d0e75004be2487a84bc7efe0d0116a",
-    "prying": "339fe5aa88a0d659436eb3c73f27ecaeed013aedce486b5bb1cd2260b7332a2f",
-    "socket": "42b97f06bb84a8bf282d8af8d54702436c85952cbb79fa9efbd7d080df3687bd",
-    "nut": "1ba10adf37dcacc3f697d8ea5577b360e4420c0ba92c620cbee86671e33dc488",
-}
-
-
-@pytest.mark.parametrize("task", sorted(V1_SHA256))
-def test_version_1_is_the_first_generator_byte_for_byte(task):
-  ep = generate.generate(task, 1, 3, 9, workers=1, progress=False, version=1)
-  assert ep.episode_kind.tolist() == ["normal", "push_state", "push", "obstruction"]
-  h = hashlib.sha256()
-  for k in ("force", "state", "cond", "label", "episode_ends"):
-    h.update(np.ascontiguousarray(getattr(ep, k)).tobytes())
-  assert h.hexdigest() == V1_SHA256[task]
 
 
 def _quiet_sensor(**override):

@@ -1,7 +1,8 @@
 """The embedded default dataset: simulated episodes, generated on first use and cached on disk.
 
-The cache is keyed by task, simulation version (data.sim_version), seed and episode counts, so another
-version or other sizes never serve stale data. Splits are generated from
+The cache is keyed by the numeric platform the episodes are simulated on (sim/numerics.py), task,
+simulation version (data.sim_version), seed and episode counts, so another version or other sizes
+never serve stale data. Splits are generated from
 different seeds, so no episode is shared between them. `load_stream` adds hours of back-to-back normal
 episodes (the online evaluation's long streams), from seeds of their own.
 """
@@ -12,6 +13,7 @@ import os
 
 from anofjax import sim
 from anofjax.data import episodes as episodes_lib
+from anofjax.sim import numerics
 
 SPLITS = episodes_lib.SPLITS
 # (normal, anomalous) episodes per split: enough distinct episodes for the paper's 20,000 / 7,000 /
@@ -30,7 +32,7 @@ def split_seed(seed: int, split: str) -> int:
 def dataset_dir(task: str, seed: int, sizes: dict, version: int = sim.DEFAULT, noise: float = 1.0) -> str:
   tag = "-".join(f"{sizes[s][0]}n{sizes[s][1]}a" for s in SPLITS)
   noisy = "" if noise == 1.0 else f"-noise{noise:g}"
-  return os.path.join(cache_dir(), "sim", f"{task}-v{version}{noisy}-seed{seed}-{tag}")
+  return os.path.join(cache_dir(), "sim", numerics.name(), f"{task}-v{version}{noisy}-seed{seed}-{tag}")
 
 
 def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | None = None,
@@ -81,7 +83,7 @@ def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, w
   version = generate.check_version(version)
   noisy = "" if noise == 1.0 else f"-noise{noise:g}"
   name = f"{task}-v{version}{noisy}-seed{seed}-{purpose}-stream{hours:g}h-b{block}.npz"
-  path = os.path.join(cache_dir(), "sim", name)
+  path = os.path.join(cache_dir(), "sim", numerics.name(), name)
   if os.path.exists(path):
     ep = episodes_lib.load(path)
   else:

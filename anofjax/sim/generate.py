@@ -2,14 +2,17 @@
 
 Each episode draws from its own seed sequence (seed, episode index, attempt), so the file does not
 depend on how many worker processes ran it, and a diverged episode is re-drawn with the next attempt
-instead of being recorded.
+instead of being recorded. The workers run on the reference numeric platform (sim/numerics.py), so on
+x86-64 it does not depend on the CPU either.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import pickle
 import signal
+import subprocess
 import sys
 
 import numpy as np
@@ -17,7 +20,7 @@ import tqdm
 
 from anofjax import sim
 from anofjax.data import episodes as episodes_lib
-from anofjax.sim import runner, version2
+from anofjax.sim import numerics, runner, version2
 from anofjax.sim import tasks as tasks_lib
 from anofjax.sim.tasks import base
 
@@ -87,12 +90,46 @@ def _ignore_interrupt() -> None:
   signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def simulate_here(jobs: list[tuple], workers: int):
+  """Yields simulate_one(*job) for each job, in order, from this process and its forked children."""
+  if workers <= 1:
+    yield from map(_job, jobs)
+    return
+  # fork keeps startup cheap (episodes share no state), but is unsafe once JAX's threads exist.
+  ctx = mp.get_context("spawn" if "jax" in sys.modules else "fork")
+  with ctx.Pool(max(1, min(workers, len(jobs))), initializer=_ignore_interrupt) as pool:
+    yield from pool.imap(_job, jobs, chunksize=1)
+
+
+def simulate_pinned(jobs: list[tuple], workers: int):
+  """Like simulate_here, from a process started on the reference platform (anofjax/sim/worker.py)."""
+  # The worker imports this very package, installed or not.
+  root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+  env = dict(os.environ, PYTHONPATH=path, **numerics.reference_env())
+  cmd = [sys.executable, "-m", "anofjax.sim.worker"]
+  with subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env) as proc:
+    try:
+      pickle.dump((jobs, workers), proc.stdin)
+      proc.stdin.close()
+      for _ in jobs:
+        ok, value = pickle.load(proc.stdout)
+        if not ok:
+          raise value
+        yield value
+    except (BrokenPipeError, EOFError):
+      raise RuntimeError(f"the simulation worker ({' '.join(cmd)}) exited with {proc.wait()}: "
+                         "its error is printed above") from None
+
+
 def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers: int | None = None,
              progress: bool = True, version: int = DEFAULT, noise: float = 1.0) -> episodes_lib.Episodes:
   """Simulate `n_normal` normal and `n_anomalous` anomalous episodes of a task.
 
   Args:
-    workers: processes to run episodes in (default: all cores). The result does not depend on it.
+    workers: processes to run episodes in (default: all cores). The result does not depend on it, nor
+      on the CPU: unless this process started on the reference platform (sim/numerics.py), they run
+      in a process started on it, even where workers=1.
     version: of the simulation (VERSIONS).
     noise: version 2: a factor on the sensor noise (simulate_one).
   """
@@ -105,24 +142,17 @@ def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers
   jobs = [(task_name, k, seed, i, version, noise) for i, k in enumerate(kinds)]
   workers = workers or os.cpu_count() or 1
   bar = tqdm.tqdm(total=len(jobs), desc=f"simulating {task_name}", unit="ep", disable=not progress)
-  if workers <= 1:
-    recs = []
-    for j in jobs:
-      recs.append(_job(j))
-      bar.update()
-  else:
-    # fork keeps startup cheap (episodes share no state), but is unsafe once JAX's threads exist.
-    ctx = mp.get_context("spawn" if "jax" in sys.modules else "fork")
-    with ctx.Pool(workers, initializer=_ignore_interrupt) as pool:
-      recs = []
-      for r in pool.imap(_job, jobs, chunksize=1):
-        recs.append(r)
-        bar.update()
+  simulate = simulate_here if numerics.active() else simulate_pinned
+  recs = []
+  for r in simulate(jobs, workers):
+    recs.append(r)
+    bar.update()
   bar.close()
   meta = dict(
       task=task_name, rate_hz=runner.RATE_HZ, generator="anofjax.sim", generator_version=version,
       seed=seed, force_names=list(runner.FORCE_NAMES), state_names=list(task.state_names),
-      cond_names=list(task.cond_names), kinds={k: kinds.count(k) for k in dict.fromkeys(kinds)},
+      cond_names=list(task.cond_names), platform=numerics.name(),
+      kinds={k: kinds.count(k) for k in dict.fromkeys(kinds)},
       episodes=[r["info"] for r in recs])
   if version >= 2:
     meta.update(kind_shares=dict(task.test_shares), noise=noise)
