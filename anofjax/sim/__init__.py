@@ -1,6 +1,6 @@
 """The MuJoCo simulation of the paper's four tasks (anofjax/sim/tasks), in versions (data.sim_version).
 
-1 is the first simulation, kept byte for byte for the results made with it; 2 (version2.py) has pushes
+1 is the first simulation, its code unchanged for the results made with it; 2 (version2.py) has pushes
 like a hand's, a protective stop, compliant obstacles, missing contacts and a realistic wrist sensor.
 DEFAULT is what configs, the cache and `python -m anofjax.sim` use unless told otherwise.
 """
