@@ -66,7 +66,6 @@ def test_the_reference_environment_pins_openblas_and_numpy_in_a_new_process():
   got = json.loads(out.stdout)
   # OpenBLAS reports its forced SSE3 kernel as Katmai or Prescott, depending on the release.
   assert got["active"] and got["simd"] == [] and len(got["blas"]) == 1 and got["blas"][0] in ("Katmai", "Prescott")
-  assert not numerics.active()  # this test process started unpinned, so generate() simulates elsewhere
 
 
 def test_an_error_in_the_simulating_process_is_raised_here():

@@ -14,6 +14,7 @@ import pickle
 import signal
 import subprocess
 import sys
+import sysconfig
 
 import numpy as np
 import tqdm
@@ -103,10 +104,11 @@ def simulate_here(jobs: list[tuple], workers: int):
 
 def simulate_pinned(jobs: list[tuple], workers: int):
   """Like simulate_here, from a process started on the reference platform (anofjax/sim/worker.py)."""
-  # The worker imports this very package, installed or not.
+  env = dict(os.environ, **numerics.reference_env())
   root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-  path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-  env = dict(os.environ, PYTHONPATH=path, **numerics.reference_env())
+  site = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+  if root not in site:  # a checkout, run in place or installed editable: the worker imports this copy
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
   cmd = [sys.executable, "-m", "anofjax.sim.worker"]
   with subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env) as proc:
     try:
