@@ -68,3 +68,11 @@ def event_metrics(scores: np.ndarray, labels: np.ndarray, episode: np.ndarray, s
   delays = (alarm - first)[detected]
   return dict(event_recall=float(detected.mean()), events=int(len(events)),
               event_delay=float(delays.mean()) if detected.any() else None)
+
+
+def rate_upper95(count: int, hours: float) -> float | None:
+  """The exact one-sided 95 % upper bound of a Poisson rate per hour, `count` events in `hours`
+  (Garwood: chi2.ppf(0.95, 2 (count + 1)) / 2 / hours; 0 in 1 h gives 3.0 per hour)."""
+  from scipy.stats import chi2
+
+  return float(chi2.ppf(0.95, 2 * (int(count) + 1)) / 2.0 / hours) if hours > 0 else None

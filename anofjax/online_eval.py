@@ -33,7 +33,7 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import alarms, cli, inference, online
+from anofjax import alarms, cli, inference, metrics, online
 
 RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = inference.THRESHOLD_FILE
@@ -116,7 +116,8 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
 
   false_alarms: alarm onsets in normal episodes (a monitor that keeps watching), per hour of them;
   false_stops: normal episodes with an alarm (a robot that stops at its first alarm, Algorithm 1,
-  stops each at most once: the rate alarms.calibrate targets); detected: an alarm at or after the
+  stops each at most once: the rate alarms.calibrate targets), per hour and its one-sided 95 % Poisson
+  upper bound (a target rate is met only where the bound is under it); detected: an alarm at or after the
   onset; stopped_before_onset: the first alarm came before it (a still-normal run stopped).
   kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind
     {kind: [detected, n]} and anomalous_runs, one record per anomalous episode: kind, detected,
@@ -143,7 +144,8 @@ def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kind
   stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
               false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
-              false_stops_per_h=stops / hours if hours else None, normal_runs=len(norm),
+              false_stops_per_h=stops / hours if hours else None,
+              false_stops_per_h_upper95=metrics.rate_upper95(stops, hours), normal_runs=len(norm),
               detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
               median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
               stopped_before_onset=int(sum(e["early"] for e in anom)),

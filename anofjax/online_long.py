@@ -167,7 +167,8 @@ def main(argv=None) -> None:
           fv.n, fv.ref_quantile, fv.low_quantile, fv.seed, **cli.score_settings(fv))
   for kd, o in r["rules"].items():
     print(f"{kd:12s} {o['rule']:45s} false alarms {o['false_alarms']} in {o['hours_normal']:.2f} h "
-          f"({o['false_alarms_per_h']:.2f}/h), detected {o['detected']}/{o['anomalous']}, median delay "
+          f"({o['false_alarms_per_h']:.2f}/h), false stops {o['false_stops']} ({o['false_stops_per_h']:.2f}/h, "
+          f"95 % upper bound {o['false_stops_per_h_upper95']:.2f}/h), detected {o['detected']}/{o['anomalous']}, median delay "
           f"{o['median_delay_s']} s, stopped before onset {o['stopped_before_onset']}")
 
 

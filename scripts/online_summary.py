@@ -4,12 +4,14 @@ python scripts/online_summary.py --out results/online --figure docs/online-amoc.
     --figure_skip "AnoF-Diff:full" runs/online/*/online_long-*-*.json runs/online-knn/*/online_long-*-*.json
 
 Writes OUT/summary.json ({task: {"RULE, FIT fit": target_per_h, hours_normal, false_alarms,
-false_alarms_per_h, false_stops, false_stops_per_h, detected, anomalous, median_delay_s,
+false_alarms_per_h, false_stops, false_stops_per_h, false_stops_per_h_upper95 (the exact one-sided 95 %
+Poisson bound: a target is met only where it is under), detected, anomalous, median_delay_s,
 stopped_before_onset, ...}} of the primary DETECTOR:MODE), OUT/all.json (every file's rows) and
 OUT/summary.md (a table of every row), OUT/missed.md (the threshold rule's runs of each kind, detected
 or missed, by magnitude, where the files record them); --figure: the AMOC curves (the median detection delay and the
 detected share against false stops per hour, over each rule's level sweep), --figure_fit's
 calibrated levels circled, a column per task (hysteresis first alarms where threshold does: not drawn).
+--from_table OUT/all.json summarises an earlier run's rows again, without the files.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import json
 import os
 import re
 
-from anofjax import scoring
+from anofjax import metrics, scoring
 
 TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("threshold", "persistence", "hysteresis", "cusum")
@@ -67,6 +69,7 @@ def rows(results: list[dict]) -> list[dict]:
     for rule, o in r["rules"].items():
       out.append(dict(task=r["task"], detector=r["detector"], mode=_mode(r), rule=rule, describe=o["rule"],
                       **{k: o[k] for k in FIELDS + ("normal_runs", "delay_p90_s", "detected_by_kind")},
+                      false_stops_per_h_upper95=metrics.rate_upper95(o["false_stops"], o["hours_normal"]),
                       fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"],
                       anomalous_runs=o.get("anomalous_runs")))
   order = lambda x: (TASKS.index(x["task"]) if x["task"] in TASKS else 9, not x["detector"].startswith("AnoF"),
@@ -75,14 +78,15 @@ def rows(results: list[dict]) -> list[dict]:
 
 
 def markdown(table: list[dict]) -> str:
-  head = ("| task | detector | score | fit | rule | false stops / h | false alarms / h | detected | median delay (s) "
+  head = ("| task | detector | score | fit | rule | false stops / h (95 % upper bound) | false alarms / h | detected | median delay (s) "
           "| stopped before onset | detected per kind |")
   lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
   for r in table:
     delay = "–" if r["median_delay_s"] is None else f"{r['median_delay_s']:.2f}"
     kinds = ", ".join(f"{k} {d}/{n}" for k, (d, n) in r.get("detected_by_kind", {}).items())
     lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['fit']} | {r['describe']} | "
-                 f"{r['false_stops']} in {r['hours_normal']:.2f} h: {r['false_stops_per_h']:.2f} | "
+                 f"{r['false_stops']} in {r['hours_normal']:.2f} h: {r['false_stops_per_h']:.2f} "
+                 f"(≤ {r['false_stops_per_h_upper95']:.2f}) | "
                  f"{r['false_alarms_per_h']:.2f} | {r['detected']}/{r['anomalous']} | {delay} | "
                  f"{r['stopped_before_onset']}/{r['anomalous']} | {kinds} |")
   return "\n".join(lines) + "\n"
@@ -146,7 +150,8 @@ def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), mode
 
 def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
-  ap.add_argument("paths", nargs="+")
+  ap.add_argument("paths", nargs="*", help="online_long-*.json files")
+  ap.add_argument("--from_table", help="an earlier OUT/all.json to summarise again instead of the files")
   ap.add_argument("--out", required=True)
   ap.add_argument("--primary", default="AnoF-Diff:rolling", help="DETECTOR:MODE of summary.json")
   ap.add_argument("--figure")
@@ -155,12 +160,19 @@ def main(argv=None) -> None:
   ap.add_argument("--figure_modes", default="full;rolling", help="the modes drawn, ';'-separated (a variant's "
                   "mode, e.g. 'rolling, 1 block', has commas)")
   args = ap.parse_args(argv)
-  table = rows([load(p) for p in args.paths])
+  if args.from_table:
+    with open(args.from_table) as f:
+      table = json.load(f)
+    for r in table:
+      r["false_stops_per_h_upper95"] = metrics.rate_upper95(r["false_stops"], r["hours_normal"])
+  else:
+    table = rows([load(p) for p in args.paths])
   det, _, mode = args.primary.rpartition(":")
   summary = {}
   for r in table:
     if r["detector"] == det and r["mode"] == mode:
-      summary.setdefault(r["task"], {})[f"{r['rule']}, {r['fit']} fit"] = {k: r[k] for k in FIELDS + ("describe",)}
+      summary.setdefault(r["task"], {})[f"{r['rule']}, {r['fit']} fit"] = {
+          k: r[k] for k in FIELDS + ("false_stops_per_h_upper95", "describe")}
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "summary.json"), "w") as f:
     json.dump(summary, f, indent=1)

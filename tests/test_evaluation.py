@@ -56,3 +56,11 @@ def test_a_chain_scorer_sees_a_fixed_subset_of_chain_windows(chain_windows, expe
   assert rows["chain"]["n_test"] == expected and rows["chain"]["n_calibration"] == min(expected, 40)
   assert rows["plain"]["AUROC"] > 0.9 and rows["plain"]["event_recall"] == 1.0
   assert {"F1_q99", "VUS_ROC", "VUS_PR", "events"} <= set(rows["plain"])
+
+
+def test_rate_upper_bound_is_garwoods_exact_poisson_bound():
+  # Published one-sided 95 % upper limits of a Poisson mean for 0, 1, 5 and 10 events.
+  for count, upper in ((0, 2.9957), (1, 4.7439), (5, 10.5130), (10, 16.9622)):
+    assert metrics.rate_upper95(count, 1.0) == pytest.approx(upper, abs=1e-4)
+  assert metrics.rate_upper95(0, 3.0) == pytest.approx(0.9986, abs=1e-4)  # 0 in 3 h: under 1 per hour
+  assert metrics.rate_upper95(0, 0.0) is None

@@ -22,6 +22,7 @@ def test_outcomes_count_onsets_over_normal_hours_and_detection_after_the_onset()
   assert o["false_alarms"] == 2 and o["false_stops"] == 1  # two onsets in the second run
   assert o["hours_normal"] == pytest.approx(200 / 100 / 3600)
   assert o["false_alarms_per_h"] == pytest.approx(2 / (2 / 3600))
+  assert o["false_stops_per_h_upper95"] == pytest.approx(4.7439 / (2 / 3600), rel=1e-4)  # Garwood's bound of 1 event
   assert (o["detected"], o["anomalous"], o["stopped_before_onset"]) == (1, 2, 1)
   assert o["median_delay_s"] == pytest.approx(0.08)  # first alarm 53 - onset 45
   kinds = ["normal", "normal", "push", "missing"]
