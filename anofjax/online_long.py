@@ -168,8 +168,8 @@ def main(argv=None) -> None:
   for kd, o in r["rules"].items():
     print(f"{kd:12s} {o['rule']:45s} false alarms {o['false_alarms']} in {o['hours_normal']:.2f} h "
           f"({o['false_alarms_per_h']:.2f}/h), false stops {o['false_stops']} ({o['false_stops_per_h']:.2f}/h, "
-          f"95 % upper bound {o['false_stops_per_h_upper95']:.2f}/h), detected {o['detected']}/{o['anomalous']}, median delay "
-          f"{o['median_delay_s']} s, stopped before onset {o['stopped_before_onset']}")
+          f"95 % upper bound {o['false_stops_per_h_upper95']:.2f}/h), detected {o['detected']}/{o['anomalous']}, "
+          f"median delay {o['median_delay_s']} s, stopped before onset {o['stopped_before_onset']}")
 
 
 if __name__ == "__main__":

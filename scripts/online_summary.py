@@ -78,8 +78,8 @@ def rows(results: list[dict]) -> list[dict]:
 
 
 def markdown(table: list[dict]) -> str:
-  head = ("| task | detector | score | fit | rule | false stops / h (95 % upper bound) | false alarms / h | detected | median delay (s) "
-          "| stopped before onset | detected per kind |")
+  head = ("| task | detector | score | fit | rule | false stops / h (95 % upper bound) | false alarms / h | detected "
+          "| median delay (s) | stopped before onset | detected per kind |")
   lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
   for r in table:
     delay = "–" if r["median_delay_s"] is None else f"{r['median_delay_s']:.2f}"

@@ -13,7 +13,7 @@ import pytest
 from anofjax.sim import generate, numerics
 
 # sha256 of generate(task, 1 normal, 3 anomalous, seed 9, version) on the reference platform, recorded
-# when it was pinned. Version 1's earlier hashes came from an unpinned CPU (docs/data.md#reproducibility).
+# when it was pinned. Version 1's earlier hashes came from an unpinned CPU (docs/data.md#reproducible-on-any-x86-64-cpu).
 SHA256 = {
     (1, "nut"): "054a20d4260a88f88110ce83199539e2933e848467d9cb9634b0e3a1fa538f3c",
     (1, "placement"): "d71cb4e7a095e34cb2c75624fa3dcf0e6c4bcfd493885fe35533ce454498e677",
