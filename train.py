@@ -13,6 +13,8 @@ config_flags.DEFINE_config_file("config", None, "Config file, e.g. configs/socke
                                 lock_config=True)
 flags.DEFINE_string("workdir", None, "Where checkpoints, metrics.jsonl and eval.json go "
                     "(default: runs/<task>[-<variant>]).")
+flags.DEFINE_bool("evaluate", True, "Score the test split into eval.json after training; --noevaluate fits "
+                  "only, for a choice to be made on validation first (python -m anofjax.selection).")
 
 
 def main(argv):
@@ -24,7 +26,10 @@ def main(argv):
   workdir = FLAGS.workdir or default_workdir(config)
   print(f"workdir: {workdir}", flush=True)
   try:
-    experiment.train_and_evaluate(config, workdir)
+    if FLAGS.evaluate:
+      experiment.train_and_evaluate(config, workdir)
+    else:
+      experiment.fit(config, workdir)
   except KeyboardInterrupt as e:  # Ctrl-C: one line, not a traceback per thread
     print(f"\n{e if isinstance(e, train_lib.Interrupted) else 'interrupted'}", file=sys.stderr, flush=True)
     sys.exit(130)

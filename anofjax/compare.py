@@ -5,7 +5,8 @@ python -m anofjax.compare --out=results [--tasks=socket,nut] [--methods=conv_ae,
 
 Every (method, task, seed) is fitted and evaluated through the same `train_and_evaluate` (a finished
 workdir is reused), then the rows are aggregated to mean ± std over seeds and written as
-`comparison.md` / `comparison.csv`, the best mean of each column in bold. `--config.*` overrides the
+`comparison.md` / `comparison.csv`, one row per method (its default scorer), the best mean of each
+column in bold, and `variants.md` / `variants.csv`: AnoF-Diff's other scorers and the ablations. `--config.*` overrides the
 data, train and eval settings of every run. `speed.json` / `speed.md` time one batch of the same size
 for Anomaly Transformer, ImDiffusion and AnoF-Diff (iterative, parallel), measured in one process on
 one machine, which is named. Run it from the repository root: the runs' configs are its configs/.
@@ -35,13 +36,14 @@ from anofjax.methods import anofdiff
 @dataclasses.dataclass(frozen=True)
 class Entry:
   """One method of the table: its config items, model settings over them, whether every scorer is
-  tabulated (AnoF-Diff's parallel and iterative) or the default only, and at most how many seeds it
-  runs (None: all)."""
+  scored (AnoF-Diff's parallel, iterative and paper) or the default only, whether it is a variant of a
+  method (the ablations) rather than a method, and at most how many seeds it runs (None: all)."""
 
   items: str
   model: dict = dataclasses.field(default_factory=dict)
   all_scorers: bool = False
   max_seeds: int | None = None
+  variant: bool = False
 
 
 # The rows of Table I in the paper's order with the peers before AnoF-Diff, each run in
@@ -53,8 +55,8 @@ ENTRIES = {
     "iforest_stats": Entry("method=peer", {"detector": "IForest", "features": "stats"}),
     **{f"{d.lower()}_{f}": Entry("method=peer", {"detector": d, "features": f})
        for d in ("ECOD", "COPOD", "HBOS", "KNN", "PCA") for f in ("stats", "flat")},
-    "ablation": Entry("method=anofdiff,ablation", all_scorers=True),
-    "ablation_nocond": Entry("method=anofdiff,ablation_nocond", all_scorers=True),
+    "ablation": Entry("method=anofdiff,ablation", all_scorers=True, variant=True),
+    "ablation_nocond": Entry("method=anofdiff,ablation_nocond", all_scorers=True, variant=True),
     "anofdiff": Entry("method=anofdiff", all_scorers=True),
 }
 METHODS = tuple(ENTRIES)
@@ -157,19 +159,31 @@ def _stale(saved: dict, current: dict, default: dict) -> str:
   return "; ".join(f"eval.{k}: {old[k]} -> {new[k]}" for k in new if k in old and old[k] != new[k])
 
 
-def row_label(r: dict) -> str | None:
-  """Table row of an eval row tagged with its entry: every scorer of an entry that tabulates them all
-  (AnoF-Diff's), the default scorer of every other."""
-  if ENTRIES[r["entry"]].all_scorers:
+TABLES = ("comparison", "variants")
+
+
+def row_label(r: dict, table: str = "comparison") -> str | None:
+  """The row of an eval row (tagged with its entry) in a table, None if it has none there.
+
+  comparison: one row per method, its default scorer, named by the method (the ranking table).
+  variants: every other scored row, named "method (scorer)": AnoF-Diff's other scorers and every scorer
+  of the ablations; no ranking claim reads it."""
+  entry, default = ENTRIES[r["entry"]], r.get("default", True)
+  if table == "comparison":
+    return r["method"] if default and not entry.variant else None
+  if table != "variants":
+    raise ValueError(f"table {table!r}: one of {TABLES}")
+  if entry.variant or (entry.all_scorers and not default):
     return f"{r['method']} ({r['scorer']})"
-  return r["method"] if r.get("default", True) else None
+  return None
 
 
-def aggregate(results: list[dict]) -> dict:
-  """{label: {task: {metric: (mean, std, n)}}} from eval rows (each tagged with its seed)."""
+def aggregate(results: list[dict], table: str = "comparison") -> dict:
+  """{label: {task: {metric: (mean, std, n)}}} of a table (row_label) from eval rows (each tagged with
+  its seed)."""
   acc: dict = {}
   for r in results:
-    label = row_label(r)
+    label = row_label(r, table)
     if label is None:
       continue
     for m in ALL_METRICS:
@@ -179,9 +193,9 @@ def aggregate(results: list[dict]) -> dict:
                 for t, ms in ts.items()} for lab, ts in acc.items()}
 
 
-def write_tables(agg: dict, tasks, out: str, columns=METRICS) -> str:
-  """comparison.md (the `columns` metrics of each task, the best mean of each in bold; event_delay,
-  lower is better, is never bold) and comparison.csv (every metric, long format)."""
+def write_tables(agg: dict, tasks, out: str, columns=METRICS, name: str = "comparison") -> str:
+  """NAME.md (the `columns` metrics of each task, the best mean of each in bold; event_delay, lower is
+  better, is never bold) and NAME.csv (every metric, long format)."""
   labels = list(agg)
   cell = lambda l, t, m: agg[l].get(t, {}).get(m)
   best = {(t, m): max((cell(l, t, m)[0] for l in labels if cell(l, t, m)), default=None)
@@ -204,12 +218,21 @@ def write_tables(agg: dict, tasks, out: str, columns=METRICS) -> str:
     lines.append(f"| {lab} | " + " | ".join(cells) + f" | {seeds} |")
   md = "\n".join(lines) + ("\n\nF1_best is an oracle (best threshold on the test labels), as in the paper. "
                            f"seeds: runs per task ({', '.join(tasks)}).\n")
-  with open(os.path.join(out, "comparison.md"), "w") as f:
+  with open(os.path.join(out, f"{name}.md"), "w") as f:
     f.write(md)
-  with open(os.path.join(out, "comparison.csv"), "w", newline="") as f:
+  with open(os.path.join(out, f"{name}.csv"), "w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=["method", "task", "metric", "mean", "std", "seeds"])
     w.writeheader()
     w.writerows(rows_csv)
+  return md
+
+
+def write_all(results: list[dict], tasks, out: str, columns=METRICS) -> str:
+  """comparison.md / .csv (one row per method) and, when there are any, variants.md / .csv."""
+  md = write_tables(aggregate(results), tasks, out, columns)
+  variants = aggregate(results, "variants")
+  if variants:
+    md += "\nVariants (no ranking reads them):\n\n" + write_tables(variants, tasks, out, columns, "variants")
   return md
 
 
@@ -294,7 +317,7 @@ def main(argv=None) -> int:
         results += [dict(r, seed=seed, entry=method, default=(i == 0)) for i, r in enumerate(rows)]
   with open(os.path.join(fv.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)
-  print(write_tables(aggregate(results), tasks, fv.out, fv.columns))
+  print(write_all(results, tasks, fv.out, fv.columns))
   if not fv.speed:
     return 0
   speed = speed_table(tasks[0], fv.workdir, fv.variant, overrides, shared=shared)

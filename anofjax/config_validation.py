@@ -46,7 +46,7 @@ def _number(key: str, v, lo=None, hi=None, lo_open=False, hi_open=False, integer
 
 # key -> range; a key missing from a config (e.g. diffusion settings of a baseline) is not checked.
 INTEGERS_AT_LEAST = {
-    "data.window": 2, "data.stride": 1, "data.n_train": 0, "data.n_calibration": 0, "data.n_test": 0,
+    "data.window": 2, "data.stride": 1, "data.n_train": 0, "data.n_calibration": 0, "data.n_validation": 0, "data.n_test": 0,
     "train.steps": 1, "train.batch_size": 1, "train.warmup_steps": 0, "train.save_every": 1,
     "train.log_every": 1, "diffusion.num_steps": 2, "eval.batch_size": 1, "eval.score_chunk": 0,
     "eval.iterative_windows": 0, "eval.chain_windows": 0, "parallel.devices": 0, "model.res_blocks": 1,
@@ -85,14 +85,15 @@ def validate(config: ml_collections.ConfigDict) -> None:
                       "set --config.data.sim_version=2")
   episodes = _get(config, "data.episodes")
   if episodes is not None and _get(config, "data.source") == "sim":
-    for split in ("train", "calibration", "test"):
+    for split in [s for s in ("train", "calibration", "validation", "test") if s in episodes]:
       sizes = tuple(episodes[split])
       if len(sizes) != 2 or any(isinstance(n, bool) or not isinstance(n, int) or n < 0 for n in sizes):
         raise ConfigError(f"config.data.episodes.{split} = {sizes!r}: must be (normal, anomalous), two "
                           "integers >= 0")
-    if sum(episodes["test"]) and not episodes["test"][1]:
-      raise ConfigError(f"config.data.episodes.test = {tuple(episodes['test'])!r}: the test split needs "
-                        "anomalous episodes (the second number >= 1)")
+    for split in [s for s in ("validation", "test") if s in episodes]:
+      if sum(episodes[split]) and not episodes[split][1]:
+        raise ConfigError(f"config.data.episodes.{split} = {tuple(episodes[split])!r}: the {split} split needs "
+                          "anomalous episodes (the second number >= 1)")
   num_steps = _get(config, "diffusion.num_steps")
   timesteps = _get(config, "eval.timesteps")
   if timesteps is not None:

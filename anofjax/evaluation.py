@@ -9,7 +9,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import methods, metrics, range_metrics
+from anofjax import methods, metrics, range_metrics, sources
 
 
 def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
@@ -123,7 +123,8 @@ def evaluate_and_write(config, workdir: str, detector, splits, progress: bool = 
   that a metric can be recomputed without scoring again)."""
   scores = {}
   rows = evaluate(config, detector, splits, progress, scores)
-  result = {"rows": rows}
+  # provenance: the windows of every split; the rows are on test, which no choice was made on
+  result = {"rows": rows, "splits": {s: len(splits[s]) for s in sources.SPLITS if s in splits}}
   np.savez_compressed(os.path.join(workdir, "scores.npz"),
                       **{f"{name}/{k}": v for name, d in scores.items() for k, v in d.items()})
   with open(os.path.join(workdir, "eval.json"), "w") as f:

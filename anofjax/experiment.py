@@ -1,4 +1,5 @@
-"""One experiment, data to eval.json: `train_and_evaluate(config, workdir)`.
+"""One experiment, data to eval.json: `train_and_evaluate(config, workdir)`; `fit` stops before the test
+split is scored (a choice still to be made on validation, anofjax/selection.py, then evaluate.py).
 
 Above the trainer (anofjax/train.py) and the detectors that use it: the config is checked, the splits
 loaded, the configured detector fitted (or resumed) and evaluated.
@@ -18,3 +19,10 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, progress
   splits = sources.load_splits(config.data, progress=progress)
   detector = detectors.fit(config, workdir, splits, progress=progress)
   return evaluation.evaluate_and_write(config, workdir, detector, splits, progress=progress)
+
+
+def fit(config: ml_collections.ConfigDict, workdir: str, progress: bool = True):
+  """Load data, fit the configured detector (or resume) and write config.json; score nothing."""
+  config_validation.validate(config)
+  splits = sources.load_splits(config.data, progress=progress)
+  return detectors.fit(config, workdir, splits, progress=progress)

@@ -48,20 +48,22 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   d.stride = 1
   d.n_train = 20000  # the paper's split sizes
   d.n_calibration = 7000
+  d.n_validation = 5000  # drawn like test, from episodes of its own: every choice is made on it
   d.n_test = 5000
   d.anomalous_fraction = 0.6  # normal : anomalous = 2 : 3
   d.workers = 0  # simulation processes; 0 = all cores
   d.state_scaling = "minmax"  # or "quantile": the state through its training CDF (anofjax/data/scaling.py)
-  d.episodes = ml_collections.ConfigDict({"train": (50, 0), "calibration": (20, 0), "test": (20, 40)})
+  d.episodes = ml_collections.ConfigDict({"train": (50, 0), "calibration": (20, 0), "validation": (20, 40),
+                                          "test": (20, 40)})
   if task in REAL:
     d.window = REAL[task]["window"]
-    d.n_train = d.n_calibration = d.n_test = 0
+    d.n_train = d.n_calibration = d.n_validation = d.n_test = 0
   if task == "csv":  # your recordings: configs/csv.py says how
     d.source = "csv"
     d.root = ""
     d.rate_hz = 100.0  # used when columns.time is empty; otherwise the rate is measured from the time column
     d.rate_tolerance = 0.05  # files whose measured rates differ by more than this (relative) are refused
-    d.n_train = d.n_calibration = d.n_test = 0
+    d.n_train = d.n_calibration = d.n_validation = d.n_test = 0
     d.columns = ml_collections.ConfigDict(dict(
         force=("fx", "fy", "fz", "tx", "ty", "tz"), state=(), quaternions=(), cond=(), label="label", time="time"))
 
@@ -163,8 +165,9 @@ def _apply_variant(c: ml_collections.ConfigDict, v: str) -> None:
   if v == "smoke":
     if c.data.source == "sim":
       c.data.window = 32
-      c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "test": (3, 6)})
-      c.data.n_train, c.data.n_calibration, c.data.n_test = 2000, 400, 400
+      c.data.episodes = ml_collections.ConfigDict({"train": (6, 0), "calibration": (3, 0), "validation": (3, 6),
+                                                   "test": (3, 6)})
+      c.data.n_train, c.data.n_calibration, c.data.n_validation, c.data.n_test = 2000, 400, 400, 400
     c.model.update(methods.module(c.model.method).SMOKE)
     c.train.steps, c.train.warmup_steps, c.train.save_every, c.train.log_every = 300, 30, 100, 50
     c.eval.iterative_windows = 100

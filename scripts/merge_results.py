@@ -5,7 +5,8 @@ python scripts/merge_results.py --out results results/results.json runs/sim-v2-a
 
 Each file's rows carry their entry (the comparison's method key), task and seed; a later file's rows
 replace an earlier file's rows of the same entry and task (e.g. a method re-run or re-scored after a
-change), the others are kept. Writes comparison.md, comparison.csv and results.json to --out, as compare does.
+change), the others are kept. Writes comparison.md / .csv (one row per method), variants.md / .csv and
+results.json to --out, as compare does.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def main(argv=None) -> None:
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "results.json"), "w") as f:
     json.dump(rows, f, indent=1)
-  print(compare.write_tables(compare.aggregate(rows), tasks, args.out, args.columns.split(",")))
+  print(compare.write_all(rows, tasks, args.out, args.columns.split(",")))
 
 
 if __name__ == "__main__":

@@ -5,12 +5,13 @@ python scripts/score_study.py --workdirs runs/compare-real-default/anofdiff/uci_
 python scripts/score_study.py --tables study-*.json     # candidates x tasks, mean over seeds
 
 For each workdir it computes the squared one-step error of every (timestep, window, step) once, for
-the calibration and test windows of the workdir's own data config, then scores every candidate from
+the calibration and validation windows of the workdir's own data config (never its test windows: a
+study informs a choice, which anofjax/selection.py makes on validation), then scores every candidate from
 that one tensor and reports AUROC, AUPRC and F1_c (mean + 0.5 std of its calibration scores) per
 candidate, as JSON lines. "paper" is the project's parallel score (mean over K of the window's L2
 error); the others change only how the same errors are weighted and pooled, except "draws2", which
-averages the paper score over two noise draws. A workdir's test windows beyond --windows are a fixed
-random subset (0: all).
+averages the paper score over two noise draws. A workdir's validation windows beyond --windows are a
+fixed random subset (0: all).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import ml_collections
 import numpy as np
 from sklearn import metrics as skm
 
-from anofjax import diffusion, inference, metrics, schedule, scoring, sources
+from anofjax import diffusion, inference, metrics, schedule, scoring, selection
 from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
@@ -70,27 +71,27 @@ def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
   recipe = s.meta["recipe"]
   spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
   timesteps = scoring.PAPER_TIMESTEPS  # the candidates pool the paper's ten levels, whatever the default
-  splits = sources.load_splits(config.data, progress=False)
+  splits = selection.choice_splits(config.data)  # no test window
   rng = np.random.default_rng(seed)
   pick = lambda w: w.take(np.sort(rng.choice(len(w), windows, replace=False))) if 0 < windows < len(w) else w
-  cal, test = pick(splits["calibration"]), pick(splits["test"])
+  cal, val = pick(splits["calibration"]), pick(splits["validation"])
   scaled = lambda w: scaling.apply_windows(s.params["scaler"], w.roles())
   key = jax.random.PRNGKey(seed)
   e_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 0))
-  e_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 1))
+  e_val = step_errors(spec, s.params["net"], scaled(val), timesteps, jax.random.fold_in(key, 1))
   weights = np.asarray(schedule.eps_weight(spec.schedule(), jnp.asarray(timesteps)))
-  c_cal, c_test = candidates(e_cal, e_cal, timesteps, weights), candidates(e_test, e_cal, timesteps, weights)
+  c_cal, c_val = candidates(e_cal, e_cal, timesteps, weights), candidates(e_val, e_cal, timesteps, weights)
   e2_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 2))
-  e2_test = step_errors(spec, s.params["net"], scaled(test), timesteps, jax.random.fold_in(key, 3))
+  e2_val = step_errors(spec, s.params["net"], scaled(val), timesteps, jax.random.fold_in(key, 3))
   c_cal["draws2"] = (c_cal["paper"] + np.sqrt(e2_cal.sum(-1)).mean(0)) / 2
-  c_test["draws2"] = (c_test["paper"] + np.sqrt(e2_test.sum(-1)).mean(0)) / 2
-  y = test.label.astype(bool)
+  c_val["draws2"] = (c_val["paper"] + np.sqrt(e2_val.sum(-1)).mean(0)) / 2
+  y = val.label.astype(bool)
   rows = []
-  for name in c_test:
-    m = metrics.detection_metrics(c_test[name], test.label, c_cal[name])
+  for name in c_val:
+    m = metrics.detection_metrics(c_val[name], val.label, c_cal[name])
     rows.append(dict(workdir=workdir, task=config.data.task, candidate=name, AUROC=m["AUROC"], AUPRC=m["AUPRC"],
-                     F1_c=m["F1_c"], F1_best=m["F1_best"], n_test=int(len(y)),
-                     draw_correlation=float(np.corrcoef(c_test["paper"], np.sqrt(e2_test.sum(-1)).mean(0))[0, 1])))
+                     F1_c=m["F1_c"], F1_best=m["F1_best"], split="validation", n_validation=int(len(y)),
+                     draw_correlation=float(np.corrcoef(c_val["paper"], np.sqrt(e2_val.sum(-1)).mean(0))[0, 1])))
   return rows
 
 

@@ -43,18 +43,20 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   compare.main(["--out", out, "--workdir", wd, "--tasks=placement", "--methods=iforest,anofdiff", "--seeds=0,1",
                 "--variant=smoke", "--noprogress"] + sets)
   md = open(f"{out}/comparison.md").read()
-  assert "| iForest |" in md and "| AnoF-Diff (parallel) |" in md and "| AnoF-Diff (iterative) |" in md
+  # one row per method, its default scorer; AnoF-Diff's other scorers in the variants table
+  assert [line.split(" | ")[0] for line in md.splitlines()[2:4]] == ["| iForest", "| AnoF-Diff"]
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
-  assert "| AnoF-Diff (paper) |" in md
-  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 4 * 3  # 4 table rows x 3 metrics, one task
+  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 2 * 3  # 2 table rows x 3 metrics, one task
   assert {r["metric"] for r in rows} >= {"AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"}
   seeds = {r["method"]: int(r["seeds"]) for r in rows}
-  assert seeds["iForest"] == 1 and seeds["AnoF-Diff (parallel)"] == 2
+  assert seeds == {"iForest": 1, "AnoF-Diff": 2}
+  variants = {r["method"] for r in csv.DictReader(open(f"{out}/variants.csv"))}
+  assert variants == {"AnoF-Diff (iterative)", "AnoF-Diff (paper)"}
   results = json.load(open(f"{out}/results.json"))
   a = [r for r in results if r["method"] == "AnoF-Diff" and r["scorer"] == "parallel"]
   mean = float(np.mean([r["AUROC"] for r in a]))
-  assert any(abs(float(r["mean"]) - mean) < 1e-9 for r in rows if r["method"] == "AnoF-Diff (parallel)")
+  assert any(abs(float(r["mean"]) - mean) < 1e-9 for r in rows if r["method"] == "AnoF-Diff" and r["metric"] == "AUROC")
   speed = json.load(open(f"{out}/speed.json"))
   timed = {r["method"]: r["seconds_per_batch"] for r in speed["rows"]}
   assert set(timed) == {"AnoF-Diff (iterative)", "AnoF-Diff (parallel)"} and "cores" in speed["machine"]
@@ -66,7 +68,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   compare.main(["--out", again, "--workdir", wd, "--tasks=placement", "--methods=anofdiff", "--seeds=0,1,2",
                 "--variant=smoke", "--finished_only", "--noprogress"] + sets)
   assert not os.path.exists(f"{wd}/anofdiff/placement/seed2")
-  assert "| AnoF-Diff (parallel) |" in open(f"{again}/comparison.md").read()
+  assert "| AnoF-Diff |" in open(f"{again}/comparison.md").read()
   # (event_delay is undefined for a seed that detects no event: its count may be lower)
   assert {r["seeds"] for r in csv.DictReader(open(f"{again}/comparison.csv")) if r["metric"] != "event_delay"} == {"2"}
 
@@ -123,8 +125,9 @@ def test_the_two_ablations_are_entries_named_by_what_they_diffuse(tmp_path):
               open(cell / "eval.json", "w"))
   rows = compare.run_one("ablation_nocond", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
   assert [r["method"] for r in rows] == ["Diffusion ablation (no c)"]
-  agg = compare.aggregate([dict(r, seed=0, entry="ablation_nocond", default=True) for r in rows])
-  assert list(agg) == ["Diffusion ablation (no c) (parallel)"]
+  tagged = [dict(r, seed=0, entry="ablation_nocond", default=True) for r in rows]
+  assert compare.aggregate(tagged) == {}  # a variant: never a row of the ranking table
+  assert list(compare.aggregate(tagged, "variants")) == ["Diffusion ablation (no c) (parallel)"]
   with pytest.raises(checkpoint.ConfigMismatchError, match="model.diffuse: checkpoint has 'all', config has 'joint'"):
     compare.run_one("ablation", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
 
@@ -168,7 +171,7 @@ def test_comparison_runs_on_a_csv_layout_with_peers_and_every_metric(tmp_path, m
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
   assert {r["task"] for r in rows} == {"csv"}
   methods = {r["method"] for r in rows}
-  assert {"iForest", "KNN (window statistics)", "ECOD (flattened)", "AnoF-Diff (parallel)"} <= methods
+  assert methods == {"iForest", "KNN (window statistics)", "ECOD (flattened)", "AnoF-Diff"}
   metrics = {r["metric"] for r in rows if r["method"] == "KNN (window statistics)"}
   assert {"F1_c", "F1_best", "AUROC", "AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"} <= metrics
   auroc = {r["method"]: float(r["mean"]) for r in rows if r["metric"] == "AUROC"}

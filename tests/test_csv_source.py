@@ -35,10 +35,12 @@ def _write(path, rows, header=HEADER):
       f.write(",".join(str(v) for v in r) + "\n")
 
 
-def _layout(root, n_train=6, n_cal=3, n_test_normal=3, n_test_anom=3, seed=0):
+def _layout(root, n_train=6, n_cal=3, n_test_normal=3, n_test_anom=3, seed=0, validation=(0, 0)):
+  """ROOT/{train,calibration,test}/; validation=(normal, anomalous) > 0: a validation/ folder too."""
   rng = np.random.default_rng(seed)
   for split, kinds in (("train", [None] * n_train), ("calibration", [None] * n_cal),
-                       ("test", [None] * n_test_normal + [40] * n_test_anom)):
+                       ("test", [None] * n_test_normal + [40] * n_test_anom),
+                       ("validation", [None] * validation[0] + [40] * validation[1])):
     for i, a in enumerate(kinds):
       _write(f"{root}/{split}/ep{i:02d}.csv", _episode(rng, anomaly=a))
   return root
@@ -52,10 +54,11 @@ def _config(root, window=16):
 
 
 def test_layout_loads_roles_quaternions_and_labels(tmp_path):
-  root = _layout(str(tmp_path / "rec"))
+  root = _layout(str(tmp_path / "rec"), validation=(1, 1))
   cfg = _config(root)
   eps = csv_source.load(cfg.data.root, cfg.data.columns, cfg.data.window, cfg.data.rate_hz)
-  assert set(eps) == {"train", "calibration", "test"}
+  assert set(eps) == {"train", "calibration", "validation", "test"}
+  assert list(eps["validation"].episode_kind) == ["normal", "anomalous"]  # its own folder: test keeps all six
   test = eps["test"]
   assert test.force.shape == (6 * 80, 6) and test.state.shape == (6 * 80, 1 + 6) and test.cond.shape == (6 * 80, 0)
   assert list(test.episode_kind) == ["normal"] * 3 + ["anomalous"] * 3
@@ -77,6 +80,19 @@ def test_layout_loads_roles_quaternions_and_labels(tmp_path):
   n_pre_onset = 3 * (40 - 16 + 1)  # windows of the anomalous files that end before step 40: normal
   assert len(sp["test"]) == 3 * (80 - 15) + n_anom_windows + n_pre_onset
   assert sp["test"].label.sum() == n_anom_windows
+
+
+def test_without_a_validation_folder_a_third_of_the_test_files_are_held_out(tmp_path):
+  root = _layout(str(tmp_path / "rec"), n_test_normal=6, n_test_anom=3)
+  cfg = _config(root)
+  eps = csv_source.load(cfg.data.root, cfg.data.columns, cfg.data.window, cfg.data.rate_hz)
+  val, test = eps["validation"], eps["test"]
+  assert sorted(val.episode_kind.tolist()) == ["anomalous"] + ["normal"] * 2
+  assert sorted(test.episode_kind.tolist()) == ["anomalous"] * 2 + ["normal"] * 4
+  files = lambda e: {i["file"] for i in e.meta["episodes"]}
+  assert files(val) | files(test) == {f"ep{i:02d}.csv" for i in range(9)} and not files(val) & files(test)
+  again = csv_source.load(cfg.data.root, cfg.data.columns, cfg.data.window, cfg.data.rate_hz)
+  assert files(again["validation"]) == files(val)  # a rule of the names, not a draw
 
 
 @pytest.mark.parametrize("damage, match", [

@@ -44,7 +44,7 @@ def test_a_diverged_episode_is_redrawn(monkeypatch):
 
 def test_default_data_are_cached_and_splits_use_different_episodes(tmp_path, monkeypatch):
   monkeypatch.setenv("ANOFJAX_CACHE", str(tmp_path))
-  sizes = {"train": (2, 0), "calibration": (1, 0), "test": (1, 1)}
+  sizes = {"train": (2, 0), "calibration": (1, 0), "validation": (1, 1), "test": (1, 1)}
   first = sim_dataset.load("placement", seed=0, sizes=sizes, workers=1, progress=False)
   path = first["train"].meta["source"]
   mtime = os.path.getmtime(path)
@@ -52,10 +52,12 @@ def test_default_data_are_cached_and_splits_use_different_episodes(tmp_path, mon
   assert os.path.getmtime(path) == mtime  # served from the cache
   np.testing.assert_array_equal(again["test"].force, first["test"].force)
   seeds = {s: first[s].meta["seed"] for s in sim_dataset.SPLITS}
-  assert len(set(seeds.values())) == 3
+  # validation came later with a seed of its own: the other splits keep the episodes they had
+  assert seeds == {"train": 1, "calibration": 2, "validation": 4, "test": 3}
+  assert os.path.basename(first["validation"].meta["source"]) == "validation-1n1a.npz"
   # No episode repeats across splits: their randomised object masses are all different.
   masses = [e["mass"] for s in sim_dataset.SPLITS for e in first[s].meta["episodes"]]
-  assert len(set(masses)) == len(masses) == 5
+  assert len(set(masses)) == len(masses) == 7
 
 
 @pytest.mark.parametrize("task", ["placement", "socket"])

@@ -1,4 +1,8 @@
-"""Users' recordings as CSV files: ROOT/{train,calibration,test}/*.csv, one episode per file.
+"""Users' recordings as CSV files: ROOT/{train,calibration,[validation,]test}/*.csv, one episode per file.
+
+Without a validation/ folder, a third of the test files (normal and anomalous alike) are the validation
+split, by the rule of anofjax/data/holdout.py (a hash of the file name): every choice is made on them
+and the test figures come from the rest.
 
 Files are comma-separated UTF-8 text (a leading byte-order mark is accepted) with a header row; the
 extension is matched case-insensitively (ep01.CSV is an episode), and anything else in a split folder
@@ -34,9 +38,11 @@ import os
 import numpy as np
 
 from anofjax.data import episodes as episodes_lib
+from anofjax.data import holdout
 from anofjax.data import rotations
 
 SPLITS = episodes_lib.SPLITS
+LABELLED = ("validation", "test")  # the splits whose files carry anomalies and the label column
 F32_MAX = float(np.finfo(np.float32).max)
 
 
@@ -160,12 +166,12 @@ def read_episode(path: str, columns, split: str, length: int) -> dict:
     if not np.isin(label, (0, 1)).all():
       i = int(np.flatnonzero(~np.isin(label, (0, 1)))[0])
       raise CSVFormatError(f"{path}: column '{columns.label}' (label), row {lines[i]}: {label[i]} is not 0 or 1")
-  elif split == "test":
-    raise CSVFormatError(f"{path}: test files need the per-step label column {columns.label!r} "
+  elif split in LABELLED:
+    raise CSVFormatError(f"{path}: {split} files need the per-step label column {columns.label!r} "
                          "(config.data.columns.label)")
   else:
     label = np.zeros(len(force))
-  if split != "test" and label.any():
+  if split not in LABELLED and label.any():
     raise CSVFormatError(f"{path}: {split} files must be normal, but column '{columns.label}' labels "
                          f"{int(label.sum())} steps; move the file to test/")
   on = np.flatnonzero(label)
@@ -205,7 +211,8 @@ class _RateCheck:
 
 
 def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float = 0.05) -> dict:
-  """{split: Episodes} from ROOT/{train,calibration,test}/*.csv, validated.
+  """{split: Episodes} from ROOT/{train,calibration,[validation,]test}/*.csv, validated (validation:
+  the folder, or held out of test).
 
   meta rate_hz: the files' sampling rate from the time column (their median; they agree within
   `rate_tolerance`, relative), or `rate_hz` when `columns.time` is empty. meta ignored: the names in
@@ -216,7 +223,9 @@ def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float 
                          "test}/*.csv")
   rates = _RateCheck(rate_tolerance)
   recs, ignored = {}, {}
-  for split in SPLITS:
+  own_validation = os.path.isdir(os.path.join(root, "validation"))
+  folders = [s for s in SPLITS if s != "validation" or own_validation]
+  for split in folders:
     folder = os.path.join(root, split)
     files, ignored[split] = split_files(folder)
     if not files:
@@ -235,11 +244,14 @@ def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float 
                                                   for k in range(6)],
                cond_names=list(columns.cond))
   out = {}
-  for split in SPLITS:
+  for split in folders:
     folder = os.path.join(root, split)
     meta = dict(task=os.path.basename(os.path.normpath(root)), source=folder, rate_hz=rate, **names,
                 episodes=[r["info"] for r in recs[split]], ignored=ignored[split])
     out[split] = episodes_lib.validate(episodes_lib.concatenate(recs[split], meta), folder)
+  if not own_validation:
+    out["validation"], out["test"] = holdout.split(out["test"])
+  out = {s: out[s] for s in SPLITS}
   dims = {s: (e.force.shape[1], e.state.shape[1], e.cond.shape[1]) for s, e in out.items()}
   if len(set(dims.values())) != 1:
     raise CSVFormatError(f"{root}: the splits have different channel counts (force, state, cond): {dims}")

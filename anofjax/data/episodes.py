@@ -24,9 +24,9 @@ import zipfile
 
 import numpy as np
 
-# The three splits of the paper's protocol, in every source: training, calibration (normal runs that set
-# the threshold), test (normal and anomalous runs).
-SPLITS = ("train", "calibration", "test")
+# The splits of every source: training, calibration (normal runs that set the threshold), validation
+# (normal and anomalous runs every choice is made on) and test (normal and anomalous runs, reported once).
+SPLITS = ("train", "calibration", "validation", "test")
 ARRAYS = ("force", "state", "cond", "label", "episode_ends", "episode_kind", "anomaly_onset",
           "anomaly_duration", "anomaly_magnitude")
 OPTIONAL = ("anomaly_onset", "anomaly_duration", "anomaly_magnitude")

@@ -14,6 +14,8 @@ Splits: only normal data for training and calibration. UCI has no split of its o
 instances are divided 60 / 20 / 20 % into train / calibration / test by a fixed permutation, and the
 test split adds every failure instance. IPA keeps its own split: its train normal cycles are divided
 80 / 20 % into train / calibration (its train failures are not used), its test split is the test.
+Neither has a validation split: it is a third of each one's test episodes, normal and anomalous
+alike, by the rule of anofjax/data/holdout.py.
 
 The files under anofjax/datasets/ were made by `python scripts/convert_real_data.py` from the copies in
 the project's shared data folder; each directory holds the licence and the provenance.
@@ -24,21 +26,23 @@ from __future__ import annotations
 import os
 
 from anofjax.data import episodes as episodes_lib
+from anofjax.data import holdout
 
 DATASETS = ("uci_robot", "ipa_unscrewing")
-SPLITS = episodes_lib.SPLITS
+FILES = ("train", "calibration", "test")  # the shipped files; validation is held out of test
 ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "datasets")
 
 
 def load(name: str) -> dict:
-  """{split: Episodes} of a shipped dataset."""
+  """{split: Episodes} of a shipped dataset, validation held out of its test file."""
   if name not in DATASETS:
     raise ValueError(f"unknown real dataset {name!r}; choose from {DATASETS}")
   out = {}
-  for split in SPLITS:
+  for split in FILES:
     path = os.path.join(ROOT, name, f"{split}.npz")
     if not os.path.exists(path):
       raise FileNotFoundError(f"{path} is missing: the dataset ships with the package (anofjax/datasets/{name}); "
                               "reinstall, or rebuild it with scripts/convert_real_data.py")
     out[split] = episodes_lib.load(path)
-  return out
+  out["validation"], out["test"] = holdout.split(out["test"])
+  return {s: out[s] for s in episodes_lib.SPLITS}

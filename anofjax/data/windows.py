@@ -1,9 +1,11 @@
-"""Sliding windows cut from episodes, and the paper's train / calibration / test split.
+"""Sliding windows cut from episodes, and the paper's train / calibration / test split with validation.
 
 Windows never cross an episode boundary. A window is anomalous if any of its steps is labelled.
 The paper's split: training windows from normal episodes only (20,000), calibration windows from
 other normal episodes (7,000) and test windows from held-out normal and anomalous episodes (5,000,
 normal : anomalous = 2 : 3). Each split comes from its own episode file, so no two share an episode.
+Validation windows are drawn like the test windows, from validation episodes, after them (so adding
+validation left every other split's windows as they were).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from anofjax.data.episodes import EpisodeFormatError, Episodes
+from anofjax.data.episodes import SPLITS, EpisodeFormatError, Episodes
 
 
 @dataclasses.dataclass
@@ -110,7 +112,7 @@ def sample_normal(ep: Episodes, n: int, length: int, stride: int, rng: np.random
 
 
 def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, stride: int,
-                rng: np.random.Generator, kind_shares: dict | None = None) -> Windows:
+                rng: np.random.Generator, kind_shares: dict | None = None, what: str = "test") -> Windows:
   """n test windows: normal ones and anomalous ones (any step labelled) in the ratio (1 - f) : f;
   n <= 0: every window (the CSV and real-data protocol).
 
@@ -122,7 +124,7 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
   paper's does. With `kind_shares` ({episode kind: share}), a sampled split takes its anomalous windows
   from each kind in those shares (renormalised over the kinds present), not in proportion to how many
   steps each kind labels."""
-  _check_length(ep, length, "test")
+  _check_length(ep, length, what)
   e, s = window_index(ep, length, stride)
   lab = window_labels(ep, s, length)
   is_normal_ep = ep.episode_kind[e] == "normal"
@@ -133,16 +135,16 @@ def sample_test(ep: Episodes, n: int, anomalous_fraction: float, length: int, st
   normal_pool = np.flatnonzero(normal)
   anom_pool = np.flatnonzero(lab == 1)
   if len(anom_pool) == 0 and n_anom != 0:
-    raise EpisodeFormatError("test: no labelled anomaly in the test episodes")
+    raise EpisodeFormatError(f"{what}: no labelled anomaly in the {what} episodes")
   if len(normal_pool) == 0 and (n <= 0 or n - n_anom > 0):
-    raise EpisodeFormatError("test: no normal episode in the test episodes")
+    raise EpisodeFormatError(f"{what}: no normal episode in the {what} episodes")
   normal_pick = normal_pool[_sample(rng, len(normal_pool), n - n_anom if n > 0 else 0)]
   if kind_shares and n > 0:
     kind = ep.episode_kind[e[anom_pool]]
     kinds = sorted(set(kind.tolist()))
     missing = [k for k in kinds if k not in kind_shares]
     if missing:
-      raise EpisodeFormatError(f"test: episode kinds {missing} have no share in the file's kind_shares "
+      raise EpisodeFormatError(f"{what}: episode kinds {missing} have no share in the file's kind_shares "
                                f"{kind_shares}")
     w = np.array([kind_shares[k] for k in kinds], float)
     counts = np.floor(n_anom * w / w.sum()).astype(int)
@@ -169,11 +171,23 @@ def first_labelled(ep: Episodes) -> np.ndarray:
 
 def paper_splits(train: Episodes, calibration: Episodes, test: Episodes, length: int, stride: int = 1,
                  n_train: int = 20000, n_calibration: int = 7000, n_test: int = 5000,
-                 anomalous_fraction: float = 0.6, seed: int = 0,
-                 kind_shares: dict | None = None) -> dict[str, Windows]:
-  """The paper's three window sets, each drawn from its own episodes (kind_shares: sample_test's)."""
+                 anomalous_fraction: float = 0.6, seed: int = 0, kind_shares: dict | None = None,
+                 validation: Episodes | None = None, n_validation: int = 5000) -> dict[str, Windows]:
+  """The paper's three window sets, each drawn from its own episodes (kind_shares: sample_test's), and
+  validation's, drawn like test from `validation` (none given or no episode: no window)."""
   rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5B17]))
-  return dict(
+  out = dict(
       train=sample_normal(train, n_train, length, stride, rng, "train"),
       calibration=sample_normal(calibration, n_calibration, length, stride, rng, "calibration"),
       test=sample_test(test, n_test, anomalous_fraction, length, stride, rng, kind_shares))
+  if validation is None or validation.num_episodes == 0:
+    out["validation"] = empty_like(out["test"])
+  else:
+    out["validation"] = sample_test(validation, n_validation, anomalous_fraction, length, stride, rng, kind_shares,
+                                    "validation")
+  return {s: out[s] for s in SPLITS}
+
+
+def empty_like(w: Windows) -> Windows:
+  """No window, with `w`'s shapes otherwise."""
+  return w.take(np.zeros(0, np.int64))

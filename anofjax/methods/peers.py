@@ -8,8 +8,8 @@ defaults. hp:
   detector   one of DETECTORS
   features   "stats": per channel mean, std, min, max and the std of the first difference over the
              window (the condition as is); "flat": the flattened window, as iForest's
-  max_train  fitted on at most this many training windows (a fixed random subset; KNN's memory and
-             time grow with it)
+  max_train  0 (the default): fitted on every training window, as every other method of the comparison
+             is; n > 0: on a fixed random subset of n (KNN's memory and time grow with the training set)
 PyOD is an optional extra: pip install -e ".[peers]".
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from anofjax.methods import iforest
 
 NAME = "Peer"
-DEFAULTS = {"detector": "KNN", "features": "stats", "max_train": 5000}
+DEFAULTS = {"detector": "KNN", "features": "stats", "max_train": 0}
 SMOKE = {"max_train": 500}
 SCORERS = ("default",)
 DETECTORS = ("IForest", "ECOD", "COPOD", "HBOS", "KNN", "PCA")
@@ -66,7 +66,8 @@ def _make(detector: str, seed: int):
 
 
 def fit(hp: dict, batch: dict, seed: int):
-  """The fitted detector (with its feature kind) on at most max_train scaled training windows."""
+  """The fitted detector (with its feature kind) on the scaled training windows (max_train > 0: at most
+  that many)."""
   check(hp)
   x = features(batch, hp["features"])
   if len(x) > hp["max_train"] > 0:

@@ -3,7 +3,9 @@
 The cache is keyed by the numeric platform the episodes are simulated on (sim/numerics.py), task,
 simulation version (data.sim_version), seed and episode counts, so another version or other sizes
 never serve stale data. Splits are generated from
-different seeds, so no episode is shared between them. `load_stream` adds hours of back-to-back normal
+different seeds, so no episode is shared between them; the validation split, added after the others,
+has seeds and a file of its own (`validation-<n>n<m>a.npz` beside the others), drawn like the test
+split (the same kinds in the same shares). `load_stream` adds hours of back-to-back normal
 episodes (the online evaluation's long streams), from seeds of their own.
 """
 
@@ -18,7 +20,10 @@ from anofjax.sim import numerics
 SPLITS = episodes_lib.SPLITS
 # (normal, anomalous) episodes per split: enough distinct episodes for the paper's 20,000 / 7,000 /
 # 5,000 windows (L = 64 at 100 Hz, ~5-8 s episodes give ~500 windows each at stride 1).
-DEFAULT_EPISODES = {"train": (50, 0), "calibration": (20, 0), "test": (20, 40)}
+DEFAULT_EPISODES = {"train": (50, 0), "calibration": (20, 0), "validation": (20, 40), "test": (20, 40)}
+# Per-split seed offsets; validation's is new, so the other splits keep the episodes they always had.
+SEED_OFFSETS = {"train": 1, "calibration": 2, "test": 3, "validation": 4}
+TAGGED = ("train", "calibration", "test")  # the splits the directory name lists
 
 
 def cache_dir() -> str:
@@ -26,11 +31,11 @@ def cache_dir() -> str:
 
 
 def split_seed(seed: int, split: str) -> int:
-  return seed * 1000 + SPLITS.index(split) + 1
+  return seed * 1000 + SEED_OFFSETS[split]
 
 
 def dataset_dir(task: str, seed: int, sizes: dict, version: int = sim.DEFAULT, noise: float = 1.0) -> str:
-  tag = "-".join(f"{sizes[s][0]}n{sizes[s][1]}a" for s in SPLITS)
+  tag = "-".join(f"{sizes[s][0]}n{sizes[s][1]}a" for s in TAGGED)
   noisy = "" if noise == 1.0 else f"-noise{noise:g}"
   return os.path.join(cache_dir(), "sim", numerics.name(), f"{task}-v{version}{noisy}-seed{seed}-{tag}")
 
@@ -49,9 +54,9 @@ def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | Non
   os.makedirs(root, exist_ok=True)
   out = {}
   for split in SPLITS:
-    path = os.path.join(root, f"{split}.npz")
+    n, m = sizes[split]
+    path = os.path.join(root, f"{split}.npz" if split in TAGGED else f"{split}-{n}n{m}a.npz")
     if not os.path.exists(path):
-      n, m = sizes[split]
       ep = generate.generate(task, n, m, split_seed(seed, split), workers, progress, version, noise)
       episodes_lib.save(ep, path)  # atomic: a killed run leaves no half-written file behind
     out[split] = episodes_lib.load(path)

@@ -1,0 +1,217 @@
+"""Choices made on validation, figures computed once on test: the selection tool.
+
+python -m anofjax.selection --what=score --workdirs='runs/sel/anofdiff/*/seed*' --out=results/selection
+
+A choice (`--what`, a key of CHOICES) is a set of candidates and a rule, both written here before any
+run. Given fitted workdirs (`python train.py ... --noevaluate`), every candidate is scored on the
+calibration and validation windows of each workdir's own data; the rule picks the winner from those
+figures alone. OUT/<what>.json is written (candidates, each one's validation figures per run and per
+dataset, the rule, the winner) before any test window is scored; then the winner's test figures are
+computed by the evaluation eval.json uses and added to the file. Only `test_figures` reads the test
+split, and it takes no candidates: it reads the winner from the written file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+import sys
+
+import jax
+import ml_collections
+import numpy as np
+from absl import flags
+
+from anofjax import cli, detectors, evaluation, metrics, scoring, sources
+
+READABLE = ("train", "calibration", "validation")  # what a choice may see
+# F1_c's threshold on validation comes from a fixed random subset of at most this many calibration
+# windows (IPA has 39,944); the rules read AUROC and AUPRC, which need no calibration.
+CALIBRATION_WINDOWS = 5000
+
+
+class TestSplitRefused(PermissionError):
+  """A choice asked for the test split, which only the chosen setting's figures may read."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+  """Candidates {name: config overrides {"eval.timesteps": ...}}, the reference candidate the rule
+  measures the others against, and the rule in words (`rule` below computes it)."""
+
+  candidates: dict
+  reference: str
+  rule: str
+  floor: float = 0.01
+
+
+T90, T50, T30 = scoring.PAPER_TIMESTEPS, scoring.PAPER_TIMESTEPS[:6], scoring.PAPER_TIMESTEPS[:4]
+CHOICES = {
+    "score": Choice(
+        candidates={
+            "squared, t = 1, 10, 20, 30": {"eval.timesteps": T30, "eval.error": "squared"},
+            "norm, t = 1, 10, 20, 30": {"eval.timesteps": T30, "eval.error": "norm"},
+            "squared, t = 1, 10, ..., 50": {"eval.timesteps": T50, "eval.error": "squared"},
+            "norm, t = 1, 10, ..., 50": {"eval.timesteps": T50, "eval.error": "norm"},
+            "squared, t = 1, 10, ..., 90": {"eval.timesteps": T90, "eval.error": "squared"},
+            "norm, t = 1, 10, ..., 90": {"eval.timesteps": T90, "eval.error": "norm"},
+        },
+        reference="norm, t = 1, 10, ..., 90",
+        rule=("Per dataset, each figure is the mean over its runs (seeds). A candidate's value is the mean "
+              "over datasets of (AUROC + AUPRC) / 2 on validation. Eligible: on no dataset is its "
+              "validation AUROC more than 0.01 below the reference's (the L2 error at t = 1, 10, ..., 90, "
+              "this project's reading of the paper's score). The winner is the eligible candidate of the "
+              "highest value; a tie (1e-9) goes to the one listed first."),
+    ),
+}
+
+
+def readable(splits: dict, split: str):
+  """splits[split] for a choice; the test split raises TestSplitRefused."""
+  if split not in READABLE:
+    raise TestSplitRefused(f"a choice reads only {READABLE}, not {split!r}: the test figures are computed "
+                           "once, for the winner, by selection.test_figures")
+  return splits[split]
+
+
+def choice_splits(data: ml_collections.ConfigDict) -> dict:
+  """The readable splits of a data config; the test windows are dropped before anything is scored."""
+  s = sources.load_splits(data, progress=False)
+  out = {k: readable(s, k) for k in READABLE}
+  out["validation_kind"] = s["validation_kind"]
+  if len(out["validation"]) == 0 or len(set(out["validation"].label.tolist())) < 2:
+    raise ValueError(f"{data.task}: the validation split needs normal and anomalous windows; give the data a "
+                     "validation/ folder or more test files (anofjax/data/holdout.py)")
+  return out
+
+
+def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
+  path = os.path.join(workdir, "config.json")
+  if not os.path.exists(path):
+    raise FileNotFoundError(f"{path} is missing: fit the workdir first (python train.py ... --noevaluate)")
+  c = ml_collections.ConfigDict(json.load(open(path)))
+  for key, value in overrides.items():
+    section, leaf = key.split(".")
+    c[section][leaf] = value
+  return c
+
+
+def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
+  """AUROC, AUPRC, F1_c and F1_best on the validation windows, F1_c's threshold from calibration."""
+  config = _config(workdir, overrides)
+  det = detectors.restore(config, workdir)
+  key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
+  cal, val = readable(splits, "calibration"), readable(splits, "validation")
+  if len(cal) > CALIBRATION_WINDOWS:
+    cal = cal.take(np.sort(np.random.default_rng(config.eval.seed).choice(len(cal), CALIBRATION_WINDOWS, False)))
+  s_cal = det.score(cal.roles(), det.scorers[0], jax.random.fold_in(key, 0), config.eval.batch_size)
+  s_val = det.score(val.roles(), det.scorers[0], jax.random.fold_in(key, 1), config.eval.batch_size)
+  m = metrics.detection_metrics(s_val, val.label, s_cal, config.eval.k_std)
+  return dict(AUROC=m["AUROC"], AUPRC=m["AUPRC"], F1_c=m["F1_c"], F1_best=m["F1_best"], n_calibration=len(cal),
+              n_validation=len(val), by_kind=evaluation.by_kind(s_val, val.label, splits["validation_kind"]))
+
+
+def rule(choice: Choice, per_dataset: dict) -> tuple[str, dict]:
+  """(winner, {candidate: {"value", "eligible", "worst_auroc_gap"}}) from per_dataset
+  {candidate: {dataset: {"AUROC", "AUPRC", ...}}} (module constant CHOICES says the rule in words)."""
+  ref = per_dataset[choice.reference]
+  out = {}
+  for name, ds in per_dataset.items():
+    gap = min(ds[d]["AUROC"] - ref[d]["AUROC"] for d in ref)
+    out[name] = dict(value=float(np.mean([(ds[d]["AUROC"] + ds[d]["AUPRC"]) / 2 for d in ref])),
+                     eligible=bool(gap >= -choice.floor), worst_auroc_gap=float(gap))
+  best = max(v["value"] for v in out.values() if v["eligible"])
+  winner = next(n for n in choice.candidates if out[n]["eligible"] and out[n]["value"] >= best - 1e-9)
+  return winner, out
+
+
+def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
+  """Every candidate of CHOICES[what] on every workdir's validation windows, and the rule's winner."""
+  choice = CHOICES[what]
+  runs = []
+  for wd in workdirs:
+    data = _config(wd, {}).data
+    splits = choice_splits(data)
+    for name, overrides in choice.candidates.items():
+      fig = validation_figures(wd, overrides, splits)
+      runs.append(dict(workdir=wd, dataset=data.task, candidate=name, **fig))
+      if progress:
+        print(f"{wd}: {name}: validation AUROC {fig['AUROC']:.3f} AUPRC {fig['AUPRC']:.3f}", flush=True)
+  datasets = list(dict.fromkeys(r["dataset"] for r in runs))
+  per_dataset = {c: {d: {m: float(np.mean([r[m] for r in runs if r["candidate"] == c and r["dataset"] == d]))
+                         for m in ("AUROC", "AUPRC", "F1_c", "F1_best")} | {
+                             "runs": sum(r["candidate"] == c and r["dataset"] == d for r in runs)}
+                     for d in datasets} for c in choice.candidates}
+  winner, ranked = rule(choice, per_dataset)
+  return dict(what=what, rule=choice.rule, reference=choice.reference, candidates=choice.candidates,
+              datasets=datasets, runs=runs, per_dataset=per_dataset, ranking=ranked, winner=winner,
+              winner_settings=choice.candidates[winner])
+
+
+def test_figures(path: str, progress: bool = True) -> list[dict]:
+  """The winner's eval rows on the test split of every workdir of a written selection file (the
+  default scorer, the evaluation of eval.json), added to the file under "test"."""
+  sel = json.load(open(path))
+  rows = []
+  for wd in dict.fromkeys(r["workdir"] for r in sel["runs"]):
+    config = _config(wd, {k: tuple(v) if isinstance(v, list) else v for k, v in sel["winner_settings"].items()})
+    config.eval.default_only = True
+    splits = sources.load_splits(config.data, progress=False)
+    det = detectors.restore(config, wd)
+    for r in evaluation.evaluate(config, det, splits, progress=progress):
+      rows.append(dict(workdir=wd, dataset=config.data.task, **{k: r[k] for k in (
+          "scorer", "AUROC", "AUPRC", "F1_c", "F1_best", "n_calibration", "n_test")}))
+  sel["test"] = rows
+  _write(path, sel)
+  return rows
+
+
+def _write(path: str, obj: dict) -> None:
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  with open(path + ".tmp", "w") as f:
+    json.dump(obj, f, indent=1)
+  os.replace(path + ".tmp", path)
+
+
+def table(sel: dict) -> str:
+  """Markdown: candidates x datasets (validation AUROC / AUPRC), the rule's value and eligibility."""
+  ds = sel["datasets"]
+  lines = ["| candidate | " + " | ".join(f"{d} AUROC / AUPRC" for d in ds) + " | value | eligible |",
+           "|" + "---|" * (len(ds) + 3)]
+  for c, per in sel["per_dataset"].items():
+    rk = sel["ranking"][c]
+    cells = [f"{per[d]['AUROC']:.3f} / {per[d]['AUPRC']:.3f}" for d in ds]
+    name = f"**{c}** (winner)" if c == sel["winner"] else c
+    lines.append(f"| {name} | " + " | ".join(cells) + f" | {rk['value']:.4f} | {'yes' if rk['eligible'] else 'no'} |")
+  return "\n".join(lines)
+
+
+def _define(fv: flags.FlagValues) -> None:
+  flags.DEFINE_enum("what", None, list(CHOICES), "the choice to make", flag_values=fv, required=True)
+  flags.DEFINE_list("workdirs", None, "fitted workdirs or glob patterns (quote them)", flag_values=fv, required=True)
+  flags.DEFINE_string("out", "results/selection", "OUT/<what>.json and OUT/<what>.md", flag_values=fv)
+  flags.DEFINE_bool("test", True, "after writing the choice, the winner's test figures", flag_values=fv)
+  flags.DEFINE_bool("progress", True, "progress lines", flag_values=fv)
+
+
+def main(argv=None) -> int:
+  prog, argv = "python -m anofjax.selection", cli.args(argv)
+  fv = cli.parse(_define, argv, prog, __doc__)
+  workdirs = sorted({w for p in fv.workdirs for w in (glob.glob(p) or [p])})
+  sel = select(fv.what, workdirs, fv.progress)
+  path = os.path.join(fv.out, f"{fv.what}.json")
+  _write(path, sel)  # the choice is on disk before any test window is scored
+  md = table(sel)
+  with open(os.path.join(fv.out, f"{fv.what}.md"), "w") as f:
+    f.write(md + f"\n\nRule: {sel['rule']}\n")
+  print(md + f"\nwinner: {sel['winner']}", flush=True)
+  if fv.test:
+    for r in test_figures(path, fv.progress):
+      print(f"test {r['workdir']}: AUROC {r['AUROC']:.3f} AUPRC {r['AUPRC']:.3f} F1_c {r['F1_c']:.3f}", flush=True)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
