@@ -20,13 +20,14 @@ import numpy as np
 from anofjax import diffusion
 from anofjax.data import scaling
 
-PAPER_TIMESTEPS = (1, 10, 20, 30, 40, 50, 60, 70, 80, 90)
+PAPER_TIMESTEPS = (1, 10, 20, 30, 40, 50, 60, 70, 80, 90)  # this project's reading: the paper lists none
 # How a window's error at one timestep enters the mean over K: its L2 norm (the paper's Eq. 9) or its square.
 ERRORS = ("norm", "squared")
-# The default score: the squared error at t <= 30, chosen over the paper's on the simulated tasks, UCI and
-# IPA together (docs/results.md, "The one-step score"); the paper's is PAPER_TIMESTEPS with "norm".
-DEFAULT_TIMESTEPS = (1, 10, 20, 30)
-DEFAULT_ERROR = "squared"
+# The default score: the winner of results/selection/score.json (docs/protocol.md), chosen on the
+# validation windows of the simulated tasks, UCI and IPA by a rule written before the runs; it is the
+# paper's score (the L2 error at K = 10).
+DEFAULT_TIMESTEPS = PAPER_TIMESTEPS
+DEFAULT_ERROR = "norm"
 
 
 def check_windows(length: int, dims: dict, windows: dict) -> None:

@@ -27,9 +27,10 @@ from absl import flags
 from anofjax import cli, detectors, evaluation, metrics, scoring, sources
 
 READABLE = ("train", "calibration", "validation")  # what a choice may see
-# F1_c's threshold on validation comes from a fixed random subset of at most this many calibration
-# windows (IPA has 39,944); the rules read AUROC and AUPRC, which need no calibration.
-CALIBRATION_WINDOWS = 5000
+# A choice scores a fixed random subset of at most this many windows of a split (IPA holds 39,944
+# calibration and 20,145 validation windows, and every candidate scores them): AUROC's standard error on
+# 5,000 is about 0.01 or less. Calibration sets F1_c's threshold only, which no rule reads.
+WINDOWS = {"train": 5000, "calibration": 1000, "validation": 5000}
 
 
 class TestSplitRefused(PermissionError):
@@ -77,10 +78,14 @@ def readable(splits: dict, split: str):
 
 
 def choice_splits(data: ml_collections.ConfigDict) -> dict:
-  """The readable splits of a data config; the test windows are dropped before anything is scored."""
+  """The readable splits of a data config, each at most WINDOWS[split] windows (a fixed random subset);
+  the test windows are dropped before anything is scored."""
   s = sources.load_splits(data, progress=False)
-  out = {k: readable(s, k) for k in READABLE}
-  out["validation_kind"] = s["validation_kind"]
+  rng = np.random.default_rng(np.random.SeedSequence([data.seed, 0x5E1]))
+  pick = {k: np.sort(rng.choice(len(s[k]), WINDOWS[k], replace=False)) if len(s[k]) > WINDOWS[k] else
+          np.arange(len(s[k])) for k in READABLE}
+  out = {k: readable(s, k).take(pick[k]) for k in READABLE}
+  out["validation_kind"] = s["validation_kind"][pick["validation"]]
   if len(out["validation"]) == 0 or len(set(out["validation"].label.tolist())) < 2:
     raise ValueError(f"{data.task}: the validation split needs normal and anomalous windows; give the data a "
                      "validation/ folder or more test files (anofjax/data/holdout.py)")
@@ -104,8 +109,6 @@ def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
   det = detectors.restore(config, workdir)
   key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
   cal, val = readable(splits, "calibration"), readable(splits, "validation")
-  if len(cal) > CALIBRATION_WINDOWS:
-    cal = cal.take(np.sort(np.random.default_rng(config.eval.seed).choice(len(cal), CALIBRATION_WINDOWS, False)))
   s_cal = det.score(cal.roles(), det.scorers[0], jax.random.fold_in(key, 0), config.eval.batch_size)
   s_val = det.score(val.roles(), det.scorers[0], jax.random.fold_in(key, 1), config.eval.batch_size)
   m = metrics.detection_metrics(s_val, val.label, s_cal, config.eval.k_std)

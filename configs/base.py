@@ -96,8 +96,8 @@ def get_base_config(task: str) -> ml_collections.ConfigDict:
   t.log_every = 50
 
   c.eval = e = ml_collections.ConfigDict()
-  e.timesteps = tuple(score["timesteps"])  # K = 4: 1, 10, 20, 30 (the paper's K = 10: 1, 10, ..., 90)
-  e.error = score["error"]  # "squared" error per timestep, or its "norm" (the paper's Eq. 9)
+  e.timesteps = tuple(score["timesteps"])  # K = 10: 1, 10, ..., 90 (chosen on validation: docs/protocol.md)
+  e.error = score["error"]  # the "norm" of the error per timestep (the paper's Eq. 9), or its "squared"
   e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
   e.f1_quantile = 0.99  # F1_q threshold: this quantile of the calibration scores

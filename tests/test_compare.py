@@ -97,7 +97,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   saved = json.load(open(f"{cell}/config.json"))
   del saved["eval"]["error"], saved["eval"]["iterative_windows"]
   json.dump(saved, open(f"{cell}/config.json", "w"))
-  compare.main(again + ["--finished_only"])
+  compare.main(again + ["--finished_only", "--config.eval.error=squared"])
   assert "other eval settings (eval.error: norm -> squared; eval.iterative_windows: 100 -> 16)" in \
       capsys.readouterr().err
 

@@ -56,7 +56,7 @@ def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before
   cfg, workdir, _ = smoke_run
   s = anofjax.inference.load(workdir)
   assert (s.name, s.length, s.dims) == ("parallel", cfg.data.window, {"force": 6, "state": 9, "cond": 0})
-  assert s.score["timesteps"] == [1, 10, 20, 30] and s.score["error"] == "squared"
+  assert s.score["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score["error"] == "norm"  # the default
   assert s.threshold is None and s.calibration is None
   assert "timesteps" not in s.meta["recipe"]["hp"]  # the checkpoint stores what defines the parameters only
   with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative', 'paper'\\], not 'nope'"):
@@ -67,15 +67,15 @@ def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before
 
 def test_the_paper_scorer_is_the_papers_score_whatever_the_configured_one(smoke_run):
   """"paper" is the parallel score at the paper's K = 10 with the norm error, fixed: the same scores as
-  the parallel scorer given those settings, and not the default's."""
+  the parallel scorer given those settings, and not those of the parallel scorer configured otherwise."""
   cfg, workdir, _ = smoke_run
   w, key = _windows(cfg), jax.random.PRNGKey(3)
   paper = anofjax.inference.load(workdir, scorer="paper", timesteps=(1, 2))
   as_settings = anofjax.inference.load(workdir, timesteps=scoring.PAPER_TIMESTEPS, error="norm")
-  default = anofjax.inference.load(workdir)
+  configured = anofjax.inference.load(workdir, timesteps=(1, 2))
   got = np.asarray(jax.jit(paper.fn)(paper.params, w, key))
   np.testing.assert_array_equal(got, np.asarray(jax.jit(as_settings.fn)(as_settings.params, w, key)))
-  assert not np.allclose(got, np.asarray(jax.jit(default.fn)(default.params, w, key)))
+  assert not np.allclose(got, np.asarray(jax.jit(configured.fn)(configured.params, w, key)))
 
 
 def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():

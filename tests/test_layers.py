@@ -19,7 +19,8 @@ LAYERS = [
     ("inference", ("anofjax.checkpoint", "anofjax.inference")),
     ("experiment", ("anofjax.train", "anofjax.sharding", "anofjax.detectors", "anofjax.evaluation",
                     "anofjax.metrics", "anofjax.range_metrics", "anofjax.config_validation", "anofjax.experiment",
-                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay", "anofjax.compare")),
+                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay", "anofjax.compare",
+                    "anofjax.selection")),
 ]
 
 
