@@ -85,7 +85,7 @@ def test_csv_time_column_sets_the_sampling_rate(tmp_path):
   """Files recorded at 1 kHz: every split reports rate_hz 1000 (from the time column), not the config's 100."""
   eps = _load(_layout(tmp_path, rate=1000.0))
   assert {s: e.meta["rate_hz"] for s, e in eps.items()} == pytest.approx(
-      {"train": 1000.0, "calibration": 1000.0, "test": 1000.0})
+      {"train": 1000.0, "calibration": 1000.0, "validation": 1000.0, "test": 1000.0})
 
 
 def test_csv_files_at_different_rates_are_refused(tmp_path):
