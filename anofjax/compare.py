@@ -6,10 +6,10 @@ python -m anofjax.compare --out=results [--tasks=socket,nut] [--methods=conv_ae,
 Every (method, task, seed) is fitted and evaluated through the same `train_and_evaluate` (a finished
 workdir is reused), then the rows are aggregated to mean ± std over seeds and written as
 `comparison.md` / `comparison.csv`, one row per method (its default scorer), the best mean of each
-column in bold, and `variants.md` / `variants.csv`: AnoF-Diff's other scorers and the ablations. `--config.*` overrides the
-data, train and eval settings of every run. `speed.json` / `speed.md` time one batch of the same size
-for Anomaly Transformer, ImDiffusion and AnoF-Diff (iterative, parallel), measured in one process on
-one machine, which is named. Run it from the repository root: the runs' configs are its configs/.
+column in bold, and `variants.md` / `variants.csv`: AnoF-Diff's other scorers and the ablations.
+`--config.*` overrides the data, train and eval settings of every run. `speed.json` / `speed.md` time
+one batch of the same size for Anomaly Transformer, ImDiffusion and AnoF-Diff (iterative, parallel),
+measured in one process on one machine, which is named. Run it from the repository root: the runs' configs are its configs/.
 """
 
 from __future__ import annotations

@@ -109,15 +109,16 @@ def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_
   assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
   assert anofjax.inference.load(str(wd), scorer="iterative").threshold is None
   # Files written before calibrations recorded their settings, or before the error setting existed, were
-  # calibrated with the paper's score (K = 10, norm): no threshold for today's default score.
+  # calibrated with the paper's score (K = 10, norm), today's default: their tau holds for it, for no other.
   paper = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
   recorded = {k: v for k, v in dict(default.score, timesteps=list(scoring.PAPER_TIMESTEPS)).items() if k != "error"}
   for older in (dict(threshold=0.5, rule="max", calibration_runs=3), dict(threshold=0.5, scorer="parallel",
                                                                           score=recorded)):
     (wd / "online.json").write_text(json.dumps(older))
     assert anofjax.inference.load(str(wd), **paper).threshold == 0.5
-    assert anofjax.inference.load(str(wd)).threshold is None
-    assert anofjax.inference.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS).threshold is None
+    assert anofjax.inference.load(str(wd)).threshold == 0.5  # the default score is the paper's
+    assert anofjax.inference.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS, error="squared").threshold is None
+    assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20, 30)).threshold is None
   assert anofjax.inference.load(str(wd), scorer="paper").threshold is None  # another scorer's name
 
 

@@ -117,7 +117,8 @@ def test_selection_on_a_smoke_run_writes_the_choice_before_the_test_figures(smok
   assert set(scored) == {len(splits["calibration"]), len(splits["validation"])}
   assert len(splits["test"]) not in scored or len(splits["test"]) == len(splits["validation"])
   assert [r["candidate"] for r in sel["runs"]] == ["k1", "k2"]
-  assert sel["winner"] in ("k1", "k2") and sel["winner_settings"] == selection.CHOICES["score"].candidates[sel["winner"]]
+  assert sel["winner"] in ("k1", "k2")
+  assert sel["winner_settings"] == selection.CHOICES["score"].candidates[sel["winner"]]
   path = str(tmp_path / "score.json")
   selection._write(path, sel)
   rows = selection.test_figures(path, progress=False)
