@@ -15,14 +15,17 @@ from anofjax import sources
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, progress: bool = True) -> dict:
   """Load data, fit the configured detector (or resume), evaluate it; write and return eval.json."""
-  config_validation.validate(config)
-  splits = sources.load_splits(config.data, progress=progress)
-  detector = detectors.fit(config, workdir, splits, progress=progress)
+  detector, splits = _fit(config, workdir, progress)
   return evaluation.evaluate_and_write(config, workdir, detector, splits, progress=progress)
 
 
 def fit(config: ml_collections.ConfigDict, workdir: str, progress: bool = True):
   """Load data, fit the configured detector (or resume) and write config.json; score nothing."""
+  return _fit(config, workdir, progress)[0]
+
+
+def _fit(config, workdir: str, progress: bool):
+  """(detector, splits): the config checked, the splits loaded, the detector fitted or resumed."""
   config_validation.validate(config)
   splits = sources.load_splits(config.data, progress=progress)
-  return detectors.fit(config, workdir, splits, progress=progress)
+  return detectors.fit(config, workdir, splits, progress=progress), splits
