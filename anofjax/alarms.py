@@ -15,7 +15,11 @@ mean is known from calibration. Hysteresis alarms first where `threshold` does; 
 alarm flicker that follows into one alarm.
 
 A step whose window is not full yet (`ready` False) neither alarms nor changes the state; a
-non-finite score always alarms (bad data stops the robot) and leaves the statistic as it was.
+non-finite score on a ready step always alarms (bad data stops the robot), under every rule, and
+leaves the statistic as it was. Offline, a NaN before an episode's first score marks a step that is
+not ready; +-inf is a score (scoring.NONFINITE_SCORE: a window of bad samples), so a sensor dead from
+the first sample alarms from the first full window on. Where the count of not-ready steps is known
+(L - 1), `not_ready` says so and every later step is ready, NaN included.
 
 `step` is the one implementation: the streaming detector calls it on [S] streams inside its jitted
 step, `run` scans it over an episode's [T] scores, so offline evaluation alarms exactly as the robot.
@@ -32,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
+from anofjax import values
+
 KINDS = ("threshold", "persistence", "cusum", "hysteresis")
 FITS = ("gumbel", "loggumbel", "gpd", "empirical")
 GPD_TAIL = 0.25  # the "gpd" fit's tail: the largest quarter of the runs' maxima
@@ -42,8 +48,8 @@ class Rule:
   """An alarm rule (see the module docstring). level: the alarm level of D (tau; CUSUM's h); k, n:
   persistence's k of n; ref: CUSUM's reference; low: hysteresis' re-arm level (<= level)."""
 
-  kind: str = "threshold"
-  level: float = float("inf")
+  kind: str
+  level: float
   k: int = 1
   n: int = 1
   ref: float = 0.0
@@ -52,13 +58,19 @@ class Rule:
   def __post_init__(self):
     if self.kind not in KINDS:
       raise ValueError(f"alarm rule kind must be one of {KINDS}, got {self.kind!r}")
-    if not (int(self.n) == self.n and int(self.k) == self.k and 1 <= self.k <= self.n):
+    fix = "calibrate it (alarms.calibrate, online.calibrate) on normal runs with finite scores"
+    values.number(f"the {self.kind} rule's level", self.level, fix=fix)
+    values.number("CUSUM's ref", self.ref, fix=fix)
+    if self.low is not None:
+      values.number("hysteresis' low (re-arm level)", self.low, fix=fix)
+    for name in ("k", "n"):
+      values.number(f"persistence's {name}", getattr(self, name), lo=1, integer=True,
+                    fix="k of the last n scores, 1 <= k <= n")
+    if not self.k <= self.n:
       raise ValueError(f"persistence needs integers 1 <= k <= n (k of the last n scores), got k={self.k}, "
                        f"n={self.n}")
     if self.kind != "persistence" and (self.k, self.n) != (1, 1):
       raise ValueError(f"k and n belong to the persistence rule, not {self.kind!r}")
-    if not np.isfinite(self.ref):
-      raise ValueError(f"CUSUM's ref must be finite, got {self.ref}")
     if self.kind == "hysteresis" and (self.low is None or not self.low <= self.level):
       raise ValueError(f"hysteresis needs low <= level (the re-arm level), got low={self.low}, "
                        f"level={self.level}")
@@ -106,15 +118,28 @@ def step(rule: Rule, state: dict, score, ready) -> tuple[dict, jnp.ndarray, jnp.
   return dict(recent=recent, cusum=cusum, on=on), alarm | bad, stat
 
 
-def run(rule: Rule, scores, ready=None) -> tuple[np.ndarray, np.ndarray]:
+def ready_steps(scores, not_ready: int | None = None) -> np.ndarray:
+  """[T] (or [T, S]) bool: which steps of scores [T] (or [T, S]) are scores of a full window.
+
+  not_ready: the count of leading steps before the first full window (L - 1); None: every step from the
+  first one that is not NaN (leading NaN are steps before the first full window; +-inf is a score)."""
+  scores = np.asarray(scores)
+  if not_ready is not None:
+    n = values.number("not_ready", not_ready, lo=0, integer=True, fix="the steps before the first full window, L - 1")
+    return np.broadcast_to((np.arange(len(scores)) >= n).reshape((-1,) + (1,) * (scores.ndim - 1)), scores.shape)
+  return np.cumsum(~np.isnan(scores), axis=0) > 0
+
+
+def run(rule: Rule, scores, ready=None, not_ready: int | None = None) -> tuple[np.ndarray, np.ndarray]:
   """(alarm [T] bool, D [T]) of one episode's scores [T] (or [T, S] for S episodes of equal length);
-  ready: [T] (or [T, S]) bool, default: every finite score and every non-finite one after the first
-  finite score (leading NaN are the steps before the first full window)."""
+  ready: [T] (or [T, S]) bool, default `ready_steps(scores, not_ready)`."""
   scores = np.asarray(scores, np.float32)
   one = scores.ndim == 1
   scores = scores[:, None] if one else scores
   if ready is None:
-    ready = np.cumsum(np.isfinite(scores), axis=0) > 0
+    ready = ready_steps(scores, not_ready)
+  elif not_ready is not None:
+    raise ValueError("give run either ready or not_ready, not both")
   ready = np.asarray(ready, bool).reshape(scores.shape)
   alarm, stat = _scan(rule, jnp.asarray(scores), jnp.asarray(ready))
   alarm, stat = np.asarray(alarm), np.asarray(stat)
@@ -159,9 +184,11 @@ class _Traced:
   low: jnp.ndarray
 
 
-def run_many(rule: Rule, runs: list, bucket: int = 256) -> list[tuple[np.ndarray, np.ndarray]]:
+def run_many(rule: Rule, runs: list, bucket: int = 256,
+             not_ready: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
   """[(alarm [T_i], D [T_i])] of runs of any lengths, in one scan: padded with not-ready steps to a
-  common length (a multiple of `bucket`, so that runs of other lengths rarely compile again)."""
+  common length (a multiple of `bucket`, so that runs of other lengths rarely compile again).
+  not_ready: see `ready_steps`."""
   if not runs:
     return []
   runs = [np.asarray(r, np.float32) for r in runs]
@@ -170,20 +197,20 @@ def run_many(rule: Rule, runs: list, bucket: int = 256) -> list[tuple[np.ndarray
   ready = np.zeros((t, len(runs)), bool)
   for j, r in enumerate(runs):
     scores[:len(r), j] = r
-    ready[:len(r), j] = np.cumsum(np.isfinite(r)) > 0
+    ready[:len(r), j] = ready_steps(r, not_ready)
   alarm, stat = run(rule, scores, ready)
   return [(alarm[:len(r), j], stat[:len(r), j]) for j, r in enumerate(runs)]
 
 
-def run_maxima(rule: Rule, runs: list) -> np.ndarray:
+def run_maxima(rule: Rule, runs: list, not_ready: int | None = None) -> np.ndarray:
   """[R] maximum of D over each normal run's scores [T_i] (runs that never got ready: -inf)."""
-  return np.array([np.max(d, initial=-np.inf) for _, d in run_many(rule, runs)])
+  return np.array([np.max(d, initial=-np.inf) for _, d in run_many(rule, runs, not_ready=not_ready)])
 
 
 def per_run_probability(target_per_h: float, durations_s) -> float:
   """The chance that one run of the mean duration alarms, for `target_per_h` false alarms per hour."""
-  if not target_per_h > 0:
-    raise ValueError(f"target false alarms per hour must be > 0, got {target_per_h}")
+  values.number("target false alarms per hour (target_per_h)", target_per_h, lo=0, lo_open=True,
+                fix="e.g. 1.0 for one false stop per hour of normal operation")
   p = target_per_h * float(np.mean(durations_s)) / 3600.0
   if not p < 1:
     raise ValueError(f"{target_per_h} false alarms per hour is at least one per run of "
@@ -203,6 +230,7 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   "empirical": their (1 - p) quantile, which cannot go beyond the largest maximum (with R runs,
   rates below about 1 / R per run are out of its reach).
   """
+  values.number("the per-run alarm probability p", p, lo=0, hi=1, lo_open=True, hi_open=True)
   m = np.asarray(maxima, np.float64)
   m = m[np.isfinite(m)]
   if len(m) < 3:
@@ -242,7 +270,8 @@ def _gpd_level(m: np.ndarray, p: float) -> float:
 
 
 def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,
-              n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9) -> Rule:
+              n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9,
+              not_ready: int | None = None) -> Rule:
   """The Rule of `kind` whose level a normal run of the mean duration exceeds with the chance of
   `target_per_h` false alarms per hour (`level_for` on the runs' maxima of D).
 
@@ -250,20 +279,33 @@ def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: s
     non-finite score is a ValueError: bad calibration data, see online.calibrate).
   ref_quantile: CUSUM's ref, a quantile of the normal scores (scores above it accumulate);
   low_quantile: hysteresis' re-arm level, a quantile of the normal scores (at most the level).
+  not_ready: see `ready_steps`.
+  Every argument is checked before any score is read: a ValueError names the one out of range.
   """
+  if kind not in KINDS:
+    raise ValueError(f"alarm rule kind must be one of {KINDS}, got {kind!r}")
+  if fit not in FITS:
+    raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
+  values.number("rate_hz", rate_hz, lo=0, lo_open=True, fix="the sensor rate in Hz of the scored samples")
+  values.number("target_per_h", target_per_h, lo=0, lo_open=True,
+                fix="e.g. 1.0 for one false stop per hour of normal operation")
+  for name, q in (("ref_quantile", ref_quantile), ("low_quantile", low_quantile)):
+    values.number(name, q, lo=0, hi=1, lo_open=True, hi_open=True, fix="a quantile of the normal scores")
+  if kind == "persistence":
+    Rule("persistence", 0.0, k=k, n=n)
   runs = [np.asarray(r, np.float64) for r in runs]
   for i, r in enumerate(runs):
-    started = np.cumsum(np.isfinite(r)) > 0
-    if (~np.isfinite(r) & started).any():
+    if (~np.isfinite(r) & ready_steps(r, not_ready)).any():
       raise ValueError(f"normal calibration run {i} has non-finite scores after its first full window: "
                        "bad samples in a calibration run; a threshold calibrated on them means nothing")
+  runs = [np.where(ready_steps(r, not_ready), r, np.nan) for r in runs]
   finite = np.concatenate([r[np.isfinite(r)] for r in runs]) if runs else np.zeros(0)
   if finite.size == 0:
     raise ValueError("no calibration scores")
   p = per_run_probability(target_per_h, [len(r) / rate_hz for r in runs])
   base = dict(k=k, n=n) if kind == "persistence" else {}
   ref = float(np.quantile(finite, ref_quantile)) if kind == "cusum" else 0.0
-  probe = Rule(kind if kind != "hysteresis" else "threshold", ref=ref, **base)
+  probe = Rule(kind if kind != "hysteresis" else "threshold", 0.0, ref=ref, **base)  # D is independent of the level
   level = level_for(run_maxima(probe, runs), p, fit)
   if kind == "hysteresis":
     return Rule("hysteresis", level, low=min(level, float(np.quantile(finite, low_quantile))))

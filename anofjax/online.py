@@ -16,7 +16,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from anofjax import alarms
+from anofjax import alarms, values
 
 POLICIES = ("raise", "skip", "hold")
 
@@ -143,7 +143,13 @@ class StreamingDetector:
     if (threshold is None) == (rule is None):
       raise ValueError("give the detector a threshold (alarm when score > threshold) or an alarm rule "
                        f"(anofjax.alarms.Rule), not {'both' if rule is not None else 'neither'}")
-    self.rule = rule if rule is not None else alarms.Rule("threshold", float(threshold))
+    if threshold is not None:
+      threshold = values.number("threshold", threshold,
+                                fix="calibrate it on normal runs (online.calibrate, python -m anofjax.online_eval)")
+    if max_gap_s is not None:
+      max_gap_s = values.number("max_gap_s", max_gap_s, lo=0, lo_open=True,
+                                fix="the largest gap in s between samples of one window, or None")
+    self.rule = rule if rule is not None else alarms.Rule("threshold", threshold)
     self.params, self.length, self.dims, self.threshold = params, length, dims, float(self.rule.level)
     self.n, self.policy, self.max_gap, self.max_bad = int(n_streams), bad_sample, max_gap_s, int(max_bad)
     # Committed to the device from the start: the step's outputs are, and a buffer that changed from
@@ -258,8 +264,16 @@ def calibrate(scores_per_run, rule: str = "max", k_std: float = 0.5, false_alarm
     its first full window) and are dropped. Any other NaN/inf score is a ValueError: it comes from bad
     data, and a NaN threshold would never alarm.
   """
-  if int(not_ready) != not_ready or not_ready < 0:
-    raise ValueError(f"not_ready must be >= 0, got {not_ready}")
+  not_ready = values.number("not_ready", not_ready, lo=0, integer=True,
+                            fix="the steps before the first full window, L - 1")
+  if rule not in ("max", "mean_std", "quantile"):
+    raise ValueError(f"unknown calibration rule {rule!r}; use 'max', 'mean_std' or 'quantile'")
+  if rule == "mean_std":
+    values.number("k_std", k_std, lo=0,
+                  fix="tau = mean + k_std * std of the normal scores; below the mean it alarms on normal data")
+  if rule == "quantile":
+    values.number("false_alarm_rate", false_alarm_rate, lo=0, hi=1, lo_open=True, hi_open=True,
+                  fix="the share of normal windows above tau, e.g. 0.01")
   many = isinstance(scores_per_run, (list, tuple))
   runs = [np.ravel(r)[not_ready:] for r in (scores_per_run if many else [scores_per_run])]
   s = np.concatenate(runs) if runs else np.zeros(0)
@@ -281,11 +295,7 @@ def calibrate(scores_per_run, rule: str = "max", k_std: float = 0.5, false_alarm
     return float(s.max())
   if rule == "mean_std":
     return float(s.mean() + k_std * s.std())
-  if rule == "quantile":
-    if not 0.0 < false_alarm_rate < 1.0:
-      raise ValueError(f"false_alarm_rate must lie in (0, 1), got {false_alarm_rate}")
-    return float(np.quantile(s, 1.0 - false_alarm_rate))
-  raise ValueError(f"unknown calibration rule {rule!r}; use 'max', 'mean_std' or 'quantile'")
+  return float(np.quantile(s, 1.0 - false_alarm_rate))
 
 
 def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dict:
@@ -296,6 +306,7 @@ def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dic
   a robot that stops at its first alarm (Algorithm 1) would have stopped a still-normal run. Normal
   episode: number of alarm onsets (rising edges).
   """
+  values.number("rate_hz", rate_hz, lo=0, lo_open=True, fix="the sensor rate in Hz of the scored samples")
   alarm, label = np.asarray(alarm, bool), np.asarray(label, bool)
   rises = np.flatnonzero(alarm & ~np.r_[False, alarm[:-1]])
   if not label.any():
