@@ -4,11 +4,13 @@ Prints F1_c / F1_best / AUROC / AUPRC per scorer and writes DIR/eval.json.
 """
 
 import os
+import sys
 
 from absl import app, flags, logging
 from ml_collections import config_flags
 
 from anofjax import config_validation, detectors, evaluation, sharding
+from anofjax import workdir as workdir_lib
 from anofjax import sources
 
 FLAGS = flags.FLAGS
@@ -22,10 +24,15 @@ def main(argv):
   logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
   config, workdir = FLAGS.config, FLAGS.workdir
   config_validation.validate(config)
-  sharding.initialize_distributed(config.parallel)
-  detector = detectors.restore(config, workdir)
-  splits = sources.load_splits(config.data)
-  evaluation.evaluate_and_write(config, workdir, detector, splits)
+  try:
+    workdir_lib.check_writable(workdir)  # eval.json and scores.npz go there: refused before the scoring
+    sharding.initialize_distributed(config.parallel)
+    detector = detectors.restore(config, workdir)
+    splits = sources.load_splits(config.data)
+    evaluation.evaluate_and_write(config, workdir, detector, splits)
+  except workdir_lib.WorkdirError as e:  # read-only or full: the message is the whole story
+    print(f"evaluate.py: {e}", file=sys.stderr, flush=True)
+    sys.exit(1)
   print(f"wrote {os.path.join(workdir, 'eval.json')}")
 
 

@@ -7,6 +7,7 @@ from ml_collections import config_flags
 
 from anofjax import experiment, sharding
 from anofjax import train as train_lib
+from anofjax import workdir as workdir_lib
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", None, "Config file, e.g. configs/socket.py or configs/socket.py:smoke.",
@@ -33,6 +34,9 @@ def main(argv):
   except KeyboardInterrupt as e:  # Ctrl-C: one line, not a traceback per thread
     print(f"\n{e if isinstance(e, train_lib.Interrupted) else 'interrupted'}", file=sys.stderr, flush=True)
     sys.exit(130)
+  except workdir_lib.WorkdirError as e:  # in use, read-only or full: the message is the whole story
+    print(f"train.py: {e}", file=sys.stderr, flush=True)
+    sys.exit(1)
 
 
 def default_workdir(config) -> str:

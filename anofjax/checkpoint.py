@@ -4,10 +4,17 @@ Storage only: the state item holds params, EMA params and optimiser state; the J
 model recipe, the scaling constants and the config sections that define the result, so a workdir can be
 restored without the config that made it (anofjax/inference.py rebuilds the scorer from it), and a
 workdir made by another config is refused instead of silently resumed. Nothing here knows a method.
+
+Each step folder also holds CHECKSUMS: the SHA-256 of every file orbax wrote there, taken once the save
+has finished. A restore checks them first, so a step changed in place (flipped bytes on a bad disk or
+copy, which orbax reads without complaint and which score +inf or slightly off) is damaged exactly like a
+truncated one: skipped with a warning, set aside on resume. Steps written before checksums have no such
+file and restore as they did.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -27,15 +34,80 @@ class CheckpointError(RuntimeError):
   """No intact checkpoint in the workdir; the message lists each damaged step and its error."""
 
 
+class ChecksumError(ValueError):
+  """A step's files differ from the checksums written when it was saved."""
+
+
+CHECKSUMS = "anofjax-checksums.json"
+CHECKSUMS_FORMAT = "anofjax-checkpoint-checksums-v1"
+
+
 def manager(workdir: str, save_every: int, keep: int = 2) -> ocp.CheckpointManager:
   opts = ocp.CheckpointManagerOptions(save_interval_steps=save_every, max_to_keep=keep, create=True)
   return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, "checkpoints")), options=opts,
                                item_names=("state", "meta"))
 
 
-def save(mngr: ocp.CheckpointManager, step: int, state, meta: dict, force: bool = False) -> None:
-  mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                          meta=ocp.args.JsonSave(meta)), force=force)
+def save(mngr: ocp.CheckpointManager, step: int, state, meta: dict, force: bool = False) -> bool:
+  """Save `step` (if due, or `force`) and its CHECKSUMS; whether it was saved."""
+  saved = mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                  meta=ocp.args.JsonSave(meta)), force=force)
+  if saved:
+    mngr.wait_until_finished()  # the save may be asynchronous: hash the finished files, not files in flight
+    if jax.process_index() == 0:  # one writer; the primary finalises the step after every process's writes
+      write_checksums(mngr, step)
+  return saved
+
+
+def _step_dir(mngr: ocp.CheckpointManager, step: int) -> str:
+  return os.path.join(os.fspath(mngr.directory), str(step))
+
+
+def _digests(folder: str) -> dict:
+  """{path relative to folder: SHA-256} of every file under folder but CHECKSUMS (and its temporary)."""
+  out = {}
+  for root, _, files in os.walk(folder):
+    for name in files:
+      path = os.path.join(root, name)
+      rel = os.path.relpath(path, folder).replace(os.sep, "/")
+      if rel.startswith(CHECKSUMS):
+        continue
+      h = hashlib.sha256()
+      with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+          h.update(chunk)
+      out[rel] = h.hexdigest()
+  return out
+
+
+def write_checksums(mngr: ocp.CheckpointManager, step: int) -> None:
+  """Write CHECKSUMS into step's folder; call once orbax has finished writing it."""
+  folder = _step_dir(mngr, step)
+  tmp = os.path.join(folder, CHECKSUMS + ".tmp")
+  with open(tmp, "w") as f:
+    json.dump({"format": CHECKSUMS_FORMAT, "sha256": _digests(folder)}, f, indent=1, sort_keys=True)
+  os.replace(tmp, os.path.join(folder, CHECKSUMS))  # no half-written file is ever read as the checksums
+
+
+def verify(mngr: ocp.CheckpointManager, step: int) -> None:
+  """ChecksumError if a file of `step` differs from (or lacks) its SHA-256 in CHECKSUMS. A step without
+  CHECKSUMS (saved before them) passes."""
+  folder = _step_dir(mngr, step)
+  path = os.path.join(folder, CHECKSUMS)
+  if not os.path.exists(path):
+    return
+  try:
+    with open(path) as f:
+      saved = json.load(f)["sha256"]
+    if not isinstance(saved, dict):
+      raise TypeError(f"'sha256' holds {type(saved).__name__}, not an object")
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    raise ChecksumError(f"{CHECKSUMS} of step {step} is unreadable ({type(e).__name__}: {e})") from e
+  now = _digests(folder)
+  bad = [rel for rel, digest in sorted(saved.items()) if now.get(rel) != digest]
+  if bad:
+    raise ChecksumError(f"{len(bad)} file(s) of step {step} changed or missing since the save (SHA-256 in "
+                        f"{CHECKSUMS}): {', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}")
 
 
 def restore_meta(mngr: ocp.CheckpointManager, step: int) -> dict:
@@ -56,11 +128,13 @@ def restore_newest_intact(mngr: ocp.CheckpointManager, workdir: str, restore):
   """(step, restore(step), damaged steps) for the newest step that `restore` reads without error.
 
   A step written by a killed process, a full disk or a bad copy (truncated JSON, a missing TensorStore
-  file) is skipped with a warning naming it; none intact is a CheckpointError. No step: (None, None, []).
+  file, a file changed in place: see `verify`) is skipped with a warning naming it; none intact is a
+  CheckpointError. No step: (None, None, []).
   """
   damaged = []
   for step in sorted(mngr.all_steps(), reverse=True):
     try:
+      verify(mngr, step)
       out = restore(step)
     except ConfigMismatchError:  # readable, but of another config: not damage
       raise

@@ -78,6 +78,15 @@ def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None
   return fv
 
 
+def check(prog: str, fn: Callable[[], object]) -> None:
+  """Run `fn`, a check of the parsed flags' values (finite, in range, consistent); its ValueError exits 2
+  with the message, as a bad flag does, before the entry point does any work."""
+  try:
+    fn()
+  except ValueError as e:
+    usage_error(prog, str(e))
+
+
 def args(argv: Sequence[str] | None) -> list[str]:
   """The arguments without the program name (None: sys.argv[1:])."""
   return list(sys.argv[1:] if argv is None else argv)

@@ -4,7 +4,10 @@ python -m anofjax.compare --out=results [--tasks=socket,nut] [--methods=conv_ae,
                           [--variant=smoke] [--workdir=runs/compare] [--config.train.steps=400 ...]
 
 Every (method, task, seed) is fitted and evaluated through the same `train_and_evaluate` (a finished
-workdir is reused), then the rows are aggregated to mean ± std over seeds and written as
+workdir is reused if it was fitted with the same config on the same data: each workdir records the
+fingerprint of the data it read, file names relative to the data root, sizes and SHA-256, in
+DATA_RECORD, and one whose files have since been replaced is refused, naming them; the same files
+moved to another root are still the same data), then the rows are aggregated to mean ± std over seeds and written as
 `comparison.md` / `comparison.csv`, one row per method (its default scorer), the best mean of each
 column in bold, and `variants.md` / `variants.csv`: AnoF-Diff's other scorers and the ablations.
 `--config.*` overrides the data, train and eval settings of every run. `speed.json` / `speed.md` time
@@ -28,7 +31,7 @@ import numpy as np
 from absl import flags
 from ml_collections import config_flags
 
-from anofjax import cli, evaluation
+from anofjax import checkpoint, cli, evaluation, sources
 from anofjax.data import real
 from anofjax.methods import anofdiff
 
@@ -68,6 +71,13 @@ ALL_METRICS = ("F1_c", "F1_best", "AUROC", "AUPRC", "F1_q99", "VUS_ROC", "VUS_PR
 # The sections --config.* may override: those every method shares.
 SHARED = ("data", "train", "eval", "parallel")
 DEFAULT_CONFIG = "configs/anofdiff.py:task=placement"  # read for --config.* overrides when no --config
+# compare's record in each workdir of the data it was fitted on (sources.fingerprint). Kept beside, not in,
+# config.json: the trainer compares that file's data section for equality, and a moved root is the same data.
+DATA_RECORD = "data_fingerprint.json"
+
+
+class DataChangedError(checkpoint.ConfigMismatchError):
+  """A workdir was fitted on other data than its config's source holds now; the message names the files."""
 
 
 def _base():
@@ -107,7 +117,7 @@ def get_config(method: str, task: str, variant: str = "", overrides: dict | None
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
             overrides: dict | None = None, finished_only: bool = False,
             shared: ml_collections.ConfigDict | None = None) -> list[dict]:
-  from anofjax import checkpoint, experiment
+  from anofjax import experiment
   from anofjax import train as train_lib
 
   wd = os.path.join(root, method, task, f"seed{seed}")
@@ -119,11 +129,16 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   config.eval.default_only = not ENTRIES[method].all_scorers
   config.lock()
   path = os.path.join(wd, "eval.json")
+  if finished_only and not os.path.exists(path):
+    return []
+  moved_from = check_data(wd, config.data)
   if os.path.exists(path):
     saved = os.path.join(wd, "config.json")
     if not os.path.exists(saved):
       return json.load(open(path))["rows"]
     saved = json.load(open(saved))
+    if moved_from:  # the same files under another root (check_data): the root is no difference
+      saved["data"]["root"] = config.data.root
     # A finished run of other data or training settings is not this cell's result: an error.
     checkpoint.check_same_config(train_lib.defining_config(ml_collections.ConfigDict(saved)),
                                  train_lib.defining_config(config), wd)
@@ -136,9 +151,48 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
             "score it again", file=sys.stderr)
       return []
     print(f"{wd}: scoring again ({stale})", flush=True)
-  elif finished_only:
-    return []
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
+
+
+def check_data(wd: str, dc: ml_collections.ConfigDict) -> str | None:
+  """Refuse (DataChangedError) a workdir fitted on other data than `dc`'s source reads now, by the
+  fingerprint in WD/DATA_RECORD; record the fingerprint in a workdir that holds nothing fitted yet (and,
+  with a note, in one fitted before fingerprints were recorded). The recorded root when the same files
+  are now read from another one (None otherwise)."""
+  record = os.path.join(wd, DATA_RECORD)
+  # Hidden entries (a trainer's .lock) and the record itself (and its .tmp) are not something fitted.
+  fitted = os.path.isdir(wd) and any(not n.startswith((DATA_RECORD, ".")) for n in os.listdir(wd))
+  old = None
+  if fitted and os.path.exists(record):  # a record in a workdir with nothing fitted is of a failed start
+    with open(record) as f:
+      old = json.load(f)
+  now = sources.fingerprint(dc)
+  if old is None:
+    if fitted:
+      print(f"{wd}: no record of the data it was fitted on (fitted before {DATA_RECORD} existed); taken to be "
+            f"the data {now.get('root') or dc.source} holds now, and recorded", file=sys.stderr)
+    _write_record(record, now)
+    return None
+  root = now.get("root", "")
+  if root and not os.path.isdir(root):
+    print(f"{wd}: the data root {root} does not exist: its figures are reused without checking them against "
+          f"the data it was fitted on ({old.get('root')})", file=sys.stderr)
+    return None
+  diff = sources.changes(old, now)
+  if diff:
+    more = f"; and {len(diff) - 10} more" if len(diff) > 10 else ""
+    raise DataChangedError(
+        f"{wd} was fitted on other data than {root or dc.source} holds now ({'; '.join(diff[:10])}{more}): its "
+        f"figures are not these data's. Use a fresh --workdir, delete {wd} to fit it on these data, or restore "
+        f"the files it was fitted on (recorded in {record})")
+  return old.get("root") if old.get("root") != root else None
+
+
+def _write_record(path: str, fingerprint: dict) -> None:
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  with open(path + ".tmp", "w") as f:
+    json.dump(fingerprint, f, indent=1)
+  os.replace(path + ".tmp", path)  # atomic: a killed run leaves the old record or the new one
 
 
 def _named(rows: list[dict], saved: dict) -> list[dict]:

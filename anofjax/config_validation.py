@@ -5,11 +5,9 @@ and the allowed range, instead of a crash minutes later with a misleading messag
 
 from __future__ import annotations
 
-import math
-
 import ml_collections
 
-from anofjax import diffusion, scoring, sim
+from anofjax import diffusion, methods, scoring, sim, values
 from anofjax.data import scaling
 
 
@@ -27,21 +25,10 @@ def _get(config, key: str):
 
 
 def _number(key: str, v, lo=None, hi=None, lo_open=False, hi_open=False, integer=False) -> None:
-  what = "an integer" if integer else "a number"
-  if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not float(v).is_integer()):
-    raise ConfigError(f"config.{key} = {v!r}: must be {what}")
-  if not math.isfinite(v):
-    raise ConfigError(f"config.{key} = {v!r}: must be finite")
-  too_low = lo is not None and (v <= lo if lo_open else v < lo)
-  too_high = hi is not None and (v >= hi if hi_open else v > hi)
-  if too_low or too_high:
-    if lo is not None and hi is not None:
-      allowed = f"lie in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
-    elif lo is not None:
-      allowed = f"be {'>' if lo_open else '>='} {lo}"
-    else:
-      allowed = f"be {'<' if hi_open else '<='} {hi}"
-    raise ConfigError(f"config.{key} = {v!r}: must {allowed}; pass --config.{key}=VALUE")
+  try:
+    values.number(f"config.{key}", v, lo, hi, lo_open, hi_open, integer, fix=f"pass --config.{key}=VALUE")
+  except ValueError as e:
+    raise ConfigError(str(e)) from None
 
 
 # key -> range; a key missing from a config (e.g. diffusion settings of a baseline) is not checked.
@@ -51,7 +38,43 @@ INTEGERS_AT_LEAST = {
     "train.steps": 1, "train.batch_size": 1, "train.warmup_steps": 0, "train.save_every": 1,
     "train.log_every": 1, "diffusion.num_steps": 2, "eval.batch_size": 1, "eval.score_chunk": 0,
     "eval.iterative_windows": 0, "eval.chain_windows": 0, "parallel.devices": 0, "model.res_blocks": 1,
+    "model.kernel_size": 1, "model.groups": 1, "model.time_embed_dim": 1,
 }
+
+
+def _positive_ints(key: str, v, example, hi: int | None = None, hi_name: str = "") -> tuple:
+  """`v` as a tuple of integers in 1..hi, or ConfigError: a layer width of 'abc' (what --config.model.down_dims=abc
+  gives: ('abc',)) fails deep inside JAX, an empty tuple builds no network."""
+  items = tuple(v) if isinstance(v, (tuple, list)) else None
+  ok = bool(items) and all(not isinstance(x, bool) and isinstance(x, int) and x >= 1 and (hi is None or x <= hi)
+                           for x in items)
+  if not ok:
+    allowed = f"integers in 1..{hi} ({hi_name})" if hi is not None else "positive integers"
+    given = f"--config.{key}='{tuple(example)!r}'" if isinstance(v, tuple) else f"config.{key} = {example!r}"
+    raise ConfigError(f"config.{key} = {v!r}: must be a non-empty tuple of {allowed}, e.g. {given}")
+  return items
+
+
+def _model_sequences(config) -> None:
+  """Every tuple/list hyper-parameter of the method (AnoF-Diff's and ImDiffusion's down_dims, the conv
+  baselines' features, the VAE's hidden, ImDiffusion's ensemble_steps): non-empty, positive integers."""
+  method = _get(config, "model.method")
+  if method is None:
+    return
+  if method not in methods.MODULES:
+    raise ConfigError(f"config.model.method = {method!r}: must be one of {sorted(methods.MODULES)}")
+  defaults = methods.module(method).DEFAULTS
+  for leaf in sorted(k for k, d in defaults.items() if isinstance(d, (tuple, list))):
+    v = _get(config, f"model.{leaf}")
+    if v is None:
+      continue
+    steps = _get(config, "model.num_steps") if leaf == "ensemble_steps" else None
+    items = _positive_ints(f"model.{leaf}", v, defaults[leaf], steps, "model.num_steps")
+    window = _get(config, "data.window")
+    if leaf == "down_dims" and isinstance(window, int) and window % 2 ** (len(items) - 1):
+      raise ConfigError(f"config.data.window = {window}: each of the {len(items)} levels of config.model.down_dims = "
+                        f"{items!r} but the last halves the window, so it must be a multiple of "
+                        f"{2 ** (len(items) - 1)}; pass another --config.data.window or fewer down_dims")
 
 
 def validate(config: ml_collections.ConfigDict) -> None:
@@ -95,6 +118,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
       if sum(episodes[split]) and not episodes[split][1]:
         raise ConfigError(f"config.data.episodes.{split} = {tuple(episodes[split])!r}: the {split} split needs "
                           "anomalous episodes (the second number >= 1)")
+  _model_sequences(config)
   num_steps = _get(config, "diffusion.num_steps")
   timesteps = _get(config, "eval.timesteps")
   if timesteps is not None:

@@ -85,6 +85,8 @@ class FittedDetector:
 
   def score(self, windows, scorer, key, batch_size=256):
     del scorer, key, batch_size  # deterministic once fitted
+    if len(windows["force"]) == 0:  # scikit-learn and PyOD refuse an empty batch
+      return np.zeros(0, np.float32)
     bad = np.flatnonzero(~scoring.finite_windows(windows))
     if len(bad):
       raise ValueError(f"{scoring.describe_nonfinite(windows, bad)}; drop or repair those samples before scoring")
@@ -103,7 +105,8 @@ class FittedDetector:
       return cls.restore(config, workdir)
     key = config.model.method
     w = splits["train"]
-    scaler = scaling.fit_windows(w.force, w.state, w.cond, config.data.get("state_scaling", "minmax"))
+    scaler = scaling.fit_windows(w.force, w.state, w.cond, config.data.get("state_scaling", "minmax"),
+                                 names=scaling.channel_names(splits.get("meta", {})))
     scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, w.roles()).items()}
     hp = methods.hp_from_config(config)
     fitted = methods.module(key).fit(hp, scaled, config.train.seed)

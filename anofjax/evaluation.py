@@ -10,6 +10,7 @@ import ml_collections
 import numpy as np
 
 from anofjax import methods, metrics, range_metrics, sources
+from anofjax import workdir as workdir_lib
 
 
 def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
@@ -103,7 +104,10 @@ def more_metrics(s_test: np.ndarray, test, s_cal: np.ndarray, tau: float, config
   order = np.lexsort((test.start, test.episode))
   name = f"F1_q{100 * q:g}".replace(".", "_")  # F1_q99 at the default quantile 0.99
   out = {name: metrics.f1_at(s_test, test.label, tau_q), "threshold_q": tau_q, "f1_quantile": q}
-  out.update(range_metrics.vus(s_test[order], test.label[order], window=config.data.window))
+  if len(s_test) > config.data.window:
+    out.update(range_metrics.vus(s_test[order], test.label[order], window=config.data.window))
+  else:  # a series no longer than the window has no VUS (range_metrics refuses it)
+    out.update(VUS_ROC=None, VUS_PR=None)
   out.update(metrics.event_metrics(s_test, test.label, test.episode, test.start, tau))
   return out
 
@@ -120,14 +124,18 @@ def format_table(rows: list[dict]) -> str:
 
 def evaluate_and_write(config, workdir: str, detector, splits, progress: bool = True) -> dict:
   """eval.json (the rows) and scores.npz (`<scorer>/<calibration|test|label|episode|start>` arrays, so
-  that a metric can be recomputed without scoring again)."""
+  that a metric can be recomputed without scoring again). The workdir is checked writable first: a
+  read-only one fails before the scoring, not after it."""
+  workdir_lib.check_writable(workdir)
   scores = {}
   rows = evaluate(config, detector, splits, progress, scores)
   # provenance: the windows of every split; the rows are on test, which no choice was made on
   result = {"rows": rows, "splits": {s: len(splits[s]) for s in sources.SPLITS if s in splits}}
-  np.savez_compressed(os.path.join(workdir, "scores.npz"),
-                      **{f"{name}/{k}": v for name, d in scores.items() for k, v in d.items()})
-  with open(os.path.join(workdir, "eval.json"), "w") as f:
+  path = os.path.join(workdir, "scores.npz")
+  with workdir_lib.writing(path):
+    np.savez_compressed(path, **{f"{name}/{k}": v for name, d in scores.items() for k, v in d.items()})
+  path = os.path.join(workdir, "eval.json")
+  with workdir_lib.writing(path), open(path, "w") as f:
     json.dump(result, f, indent=2)
   print(format_table(rows), flush=True)
   return result

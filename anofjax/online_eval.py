@@ -33,7 +33,8 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import alarms, cli, inference, metrics, online
+from anofjax import alarms, cli, inference, metrics, online, values
+from anofjax import workdir as workdir_lib
 
 RULES = ("max", "mean_std", "quantile")
 ONLINE_FILE = inference.THRESHOLD_FILE
@@ -181,6 +182,28 @@ def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) 
   return out
 
 
+def check_rule_settings(kinds, target_per_h: float, fit: str, k: int = 3, n: int = 5, ref_quantile: float = 0.95,
+                        low_quantile: float = 0.9, kinds_flag: str = "--alarm_rules") -> None:
+  """ValueError naming the flag, its value and the fix for an alarm-rule setting that cannot hold, before
+  any scoring (alarms.calibrate checks them too, but only after the scores it calibrates on)."""
+  bad = [kd for kd in kinds if kd not in alarms.KINDS]
+  if bad:
+    raise ValueError(f"{kinds_flag}: unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
+  if fit not in alarms.FITS:
+    raise ValueError(f"--fit = {fit!r}: must be one of {alarms.FITS}")
+  values.number("--target_per_h", target_per_h, lo=0, lo_open=True,
+                fix="false alarms per hour of normal operation the rules are calibrated for, e.g. --target_per_h=1")
+  for name, v in (("--k", k), ("--n", n)):
+    values.number(name, v, lo=1, integer=True, fix="persistence alarms when k of the last n scores exceed its level")
+  if k > n:
+    raise ValueError(f"--k = {k}, --n = {n}: persistence alarms when k of the last n scores exceed its level, so it "
+                     "needs integers 1 <= k <= n; pass --k at most --n")
+  values.number("--ref_quantile", ref_quantile, lo=0, hi=1, lo_open=True, hi_open=True,
+                fix="CUSUM's reference is this quantile of the normal scores, e.g. --ref_quantile=0.95")
+  values.number("--low_quantile", low_quantile, lo=0, hi=1, lo_open=True, hi_open=True,
+                fix="hysteresis re-arms below this quantile of the normal scores, e.g. --low_quantile=0.9")
+
+
 def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
                target_per_h: float = 1.0, fit: str = "gumbel", k: int = 3, n: int = 5, ref_quantile: float = 0.95,
                low_quantile: float = 0.9, sweep: bool = False, episode_kinds=None, episode_magnitudes=None) -> dict:
@@ -188,17 +211,16 @@ def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kin
   normal runs' scores `cal_scores` for `target_per_h` false alarms per hour (alarms.calibrate), then run
   on the episodes' `scores` with their `labels`; sweep: also its AMOC curve; episode_kinds and
   episode_magnitudes: see `outcomes`."""
+  check_rule_settings(kinds, target_per_h, fit, k, n, ref_quantile, low_quantile, kinds_flag="kinds")
   out = {}
   for kind in kinds:
-    if kind not in alarms.KINDS:
-      raise ValueError(f"unknown alarm rule {kind!r}; use some of {alarms.KINDS}")
     rule = alarms.calibrate(kind, cal_scores, rate_hz, target_per_h, fit,
                             **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
                             low_quantile=low_quantile)
     out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit,
                      **outcomes(rule, scores, labels, rate_hz, episode_kinds, episode_magnitudes))
     if sweep:
-      probe = alarms.Rule("threshold") if kind == "hysteresis" else rule
+      probe = alarms.Rule("threshold", 0.0) if kind == "hysteresis" else rule
       out[kind]["amoc"] = amoc(rule, sweep_levels(alarms.run_maxima(probe, cal_scores)), scores, labels, rate_hz)
   return out
 
@@ -213,15 +235,8 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
     on the test episodes; online.json's "alarm_rules" (online_long counts them over hours)."""
   from anofjax import sources  # the edge that reads episodes
 
-  if rule not in RULES:
-    raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
-  if int(runs) != runs or runs < 1:
-    raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
-  if int(batch) != batch or batch < 1:
-    raise ValueError(f"batch must be >= 1, got {batch} (windows scored per call)")
-  bad = [k for k in alarm_rules if k not in alarms.KINDS]
-  if bad:
-    raise ValueError(f"unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
+  check_settings(runs, rule, k_std, false_alarm_rate, seed, batch, alarm_rules, target_per_h, fit)
+  workdir_lib.check_writable(workdir)  # online.json goes there: refused before minutes of scoring
   restored = inference.load(workdir, **score)
   length = restored.length
   scorer = make_episode_scorer(restored.fn)
@@ -251,9 +266,29 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
   if alarm_rules:
     result["alarm_rules"] = rate_rules(cal, test_scores, labels, float(test.meta["rate_hz"]), tuple(alarm_rules),
                                        target_per_h, fit, episode_kinds=test.episode_kind)
-  with open(os.path.join(workdir, inference.THRESHOLD_FILE), "w") as f:
+  path = os.path.join(workdir, inference.THRESHOLD_FILE)
+  with workdir_lib.writing(path), open(path, "w") as f:
     json.dump(result, f, indent=1)
   return result
+
+
+def check_settings(runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+                   seed: int = 0, batch: int = 256, alarm_rules=(), target_per_h: float = 1.0,
+                   fit: str = "gumbel") -> None:
+  """ValueError naming the flag, its value and the fix for any of `run`'s settings out of range; `run` and
+  the command line call it before anything is loaded or scored."""
+  if rule not in RULES:
+    raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
+  if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+    raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
+  if isinstance(batch, bool) or int(batch) != batch or batch < 1:
+    raise ValueError(f"batch must be >= 1, got {batch} (windows scored per call)")
+  values.number("--k_std", k_std, lo=0, fix="mean_std's tau is the normal scores' mean + k_std std: below 0 it "
+                "sits under most normal scores and alarms on normal operation; pass e.g. --k_std=0.5")
+  values.number("--false_alarm_rate", false_alarm_rate, lo=0, hi=1, lo_open=True, hi_open=True,
+                fix="the quantile rule's share of normal windows above tau, e.g. --false_alarm_rate=0.01")
+  values.number("--seed", seed, integer=True, fix="the streaming noise key, e.g. --seed=0")
+  check_rule_settings(alarm_rules, target_per_h, fit)
 
 
 def load_threshold(workdir: str) -> dict:
@@ -281,9 +316,12 @@ def _define(fv: flags.FlagValues) -> None:
 
 
 def main(argv=None) -> None:
-  fv = cli.parse(_define, argv, "python -m anofjax.online_eval", __doc__)
-  r = run(fv.workdir, fv.runs, fv.rule, fv.k_std, fv.false_alarm_rate, fv.seed, alarm_rules=tuple(fv.alarm_rules),
-          target_per_h=fv.target_per_h, fit=fv.fit, **cli.score_settings(fv))
+  prog = "python -m anofjax.online_eval"
+  fv = cli.parse(_define, argv, prog, __doc__)
+  kw = dict(runs=fv.runs, rule=fv.rule, k_std=fv.k_std, false_alarm_rate=fv.false_alarm_rate, seed=fv.seed,
+            alarm_rules=tuple(fv.alarm_rules), target_per_h=fv.target_per_h, fit=fv.fit)
+  cli.check(prog, lambda: check_settings(**kw))
+  r = run(fv.workdir, **kw, **cli.score_settings(fv))
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 
 

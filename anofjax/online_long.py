@@ -22,6 +22,7 @@ the full K-level score per sample, or with --rolling the rolling-K score (one le
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -32,7 +33,8 @@ import numpy as np
 from absl import flags
 from sklearn import metrics
 
-from anofjax import alarms, cli, inference, online_eval
+from anofjax import alarms, cli, inference, online_eval, values
+from anofjax import workdir as workdir_lib
 
 RESULT_FILE = "online_long-{mode}-{fit}{tag}.json"  # mode: "full"/"rolling"; fit: alarms.FITS; tag: run_tag
 CALIBRATION_MINUTES = 10.0
@@ -69,8 +71,14 @@ def cached_scores(path: str, episodes, score_of, progress: bool = True, every: i
     done.append(score_of(episodes.episode(i)))
     if (i + 1) % every == 0 or i + 1 == n:
       tmp = path + ".tmp.npz"
-      np.savez(tmp, scores=np.concatenate(done), ends=np.cumsum([len(d) for d in done]), source=np.array(source))
-      os.replace(tmp, path)
+      try:
+        with workdir_lib.writing(path):
+          np.savez(tmp, scores=np.concatenate(done), ends=np.cumsum([len(d) for d in done]), source=np.array(source))
+          os.replace(tmp, path)
+      except workdir_lib.WorkdirError:
+        with contextlib.suppress(OSError):  # a cut-off .tmp.npz is of no use to a resumed run
+          os.remove(tmp)
+        raise
   if progress and len(done) and n:
     print()
   return done[:n]
@@ -85,6 +93,9 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   from anofjax import sources  # the edge that reads episodes
   from anofjax.sim import dataset as sim_dataset
 
+  check_settings(hours, target_per_h, kinds, fit, calibration_minutes, k, n, ref_quantile, low_quantile, seed, batch,
+                 stream_block)
+  workdir_lib.check_writable(workdir)  # the scores and the result go there: refused before hours of simulation
   restored = inference.load(workdir, **score)
   dc = ml_collections.ConfigDict(restored.meta["config"]["data"])
   if dc.source != "sim":
@@ -92,9 +103,6 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   if rolling and restored.rolling_fn is None:
     raise ValueError(f"{workdir}: method {restored.model_name!r} has no rolling-K score (its score is not a mean "
                      "over noise levels); run without --rolling")
-  bad = [kd for kd in kinds if kd not in alarms.KINDS]
-  if bad:
-    raise ValueError(f"unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
   length = restored.length
   fn = restored.rolling_fn if rolling else restored.fn
   scorer = online_eval.make_episode_scorer(fn, rolling=rolling)
@@ -139,9 +147,29 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
                                           low_quantile, sweep=True, episode_kinds=episode_kinds,
                                           episode_magnitudes=magnitudes)
   name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit, tag=run_tag(score, calibration_minutes))
-  with open(os.path.join(workdir, name), "w") as f:
+  path = os.path.join(workdir, name)
+  with workdir_lib.writing(path), open(path, "w") as f:
     json.dump(result, f, indent=1)
   return result
+
+
+def check_settings(hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
+                   calibration_minutes: float = CALIBRATION_MINUTES, k: int = 3, n: int = 5,
+                   ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
+                   stream_block: int | None = None) -> None:
+  """ValueError naming the flag, its value and the fix for any of `run`'s settings out of range; `run` and
+  the command line call it before anything is simulated or scored (a --calibration_minutes of -5 would
+  silently drop the calibration stream, a --hours of 0 fail after minutes of calibration scoring)."""
+  values.number("--hours", hours, lo=0, lo_open=True, fix="hours of normal operation to count false alarms on, "
+                "e.g. --hours=1")
+  values.number("--calibration_minutes", calibration_minutes, lo=0,
+                fix="minutes of the separate normal calibration stream (0: none, the calibration split's normal "
+                    f"episodes only), e.g. --calibration_minutes={CALIBRATION_MINUTES:g}")
+  values.number("--seed", seed, integer=True, fix="the streaming noise key, e.g. --seed=0")
+  values.number("batch", batch, lo=1, integer=True, fix="windows scored per call, e.g. 256")
+  if stream_block is not None:
+    values.number("stream_block", stream_block, lo=1, integer=True, fix="episodes per simulated block, or None")
+  online_eval.check_rule_settings(kinds, target_per_h, fit, k, n, ref_quantile, low_quantile, kinds_flag="--rules")
 
 
 def _define(fv: flags.FlagValues) -> None:
@@ -162,9 +190,13 @@ def _define(fv: flags.FlagValues) -> None:
 
 
 def main(argv=None) -> None:
-  fv = cli.parse(_define, argv, "python -m anofjax.online_long", __doc__)
-  r = run(fv.workdir, fv.hours, fv.target_per_h, tuple(fv.rules), fv.fit, fv.rolling, fv.calibration_minutes, fv.k,
-          fv.n, fv.ref_quantile, fv.low_quantile, fv.seed, **cli.score_settings(fv))
+  prog = "python -m anofjax.online_long"
+  fv = cli.parse(_define, argv, prog, __doc__)
+  kw = dict(hours=fv.hours, target_per_h=fv.target_per_h, kinds=tuple(fv.rules), fit=fv.fit,
+            calibration_minutes=fv.calibration_minutes, k=fv.k, n=fv.n, ref_quantile=fv.ref_quantile,
+            low_quantile=fv.low_quantile, seed=fv.seed)
+  cli.check(prog, lambda: check_settings(**kw))
+  r = run(fv.workdir, rolling=fv.rolling, **kw, **cli.score_settings(fv))
   for kd, o in r["rules"].items():
     print(f"{kd:12s} {o['rule']:45s} false alarms {o['false_alarms']} in {o['hours_normal']:.2f} h "
           f"({o['false_alarms_per_h']:.2f}/h), false stops {o['false_stops']} ({o['false_stops_per_h']:.2f}/h, "

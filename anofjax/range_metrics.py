@@ -13,6 +13,9 @@ where P' averages the plain and the buffered positive mass and a zone is a buffe
 those it overlaps). The ROC area is the trapezoid through (0, 0), the T points and (1, 1); the PR area
 runs over recall from (0, 1).
 
+A window at least the series' length is refused: its buffers cover the series, and random scores get a
+VUS-ROC of about 0.9.
+
 The scores are only ever compared, never added, so +inf (the project's score of a window with NaN / inf
 input: an alarm) ranks above every finite score with no replacement, and any strictly increasing
 transform of the scores leaves every number unchanged.
@@ -43,6 +46,13 @@ def _checked(scores, labels, window, thresholds) -> tuple[np.ndarray, np.ndarray
                      f"anomalous of {len(y)}")
   if int(window) != window or window < 0:
     raise ValueError(f"window must be an integer >= 0, got {window!r}")
+  if window >= len(s):
+    # The buffers (window // 2 steps either side of an event) then reach over most of the series, so most
+    # normal points count as found anomalies: random scores get a VUS-ROC of about 0.9.
+    raise ValueError(f"window {window} is at least the series' length ({len(s)} scores): the buffered labels "
+                     "would cover the series and any scores, random ones too, look good; pass a window well "
+                     f"below {len(s)} (the anomalies' typical length, e.g. the model's window L), or score a "
+                     "longer series")
   if int(thresholds) != thresholds or thresholds < 1:
     raise ValueError(f"thresholds must be an integer >= 1, got {thresholds!r}")
   return s, y, int(window), int(thresholds)

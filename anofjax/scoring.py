@@ -51,7 +51,8 @@ ROLES = ("force", "state", "cond")
 
 def _all_finite(finite: dict, xp):
   """[N] bool from per-sample masks {role: [N, ...]}: every sample of the window is finite."""
-  return xp.stack([finite[r].reshape(finite[r].shape[0], -1).all(axis=1) for r in ROLES]).all(axis=0)
+  flat = [finite[r].reshape(finite[r].shape[0], int(np.prod(finite[r].shape[1:]))) for r in ROLES]  # N may be 0
+  return xp.stack([f.all(axis=1) for f in flat]).all(axis=0)
 
 
 def finite_windows(windows: dict) -> np.ndarray:
@@ -64,11 +65,14 @@ def raw_score_fn(scaled_score_fn, length: int, dims: dict):
   extra arguments go to scaled_score_fn (a rolling-K term's level index).
 
   A window with a non-finite sample, or a non-finite score, scores NONFINITE_SCORE (+inf); its samples
-  are zeroed before the network so that nothing of it reaches another window's computation.
+  are zeroed before the network so that nothing of it reaches another window's computation. N = 0
+  windows score an empty [0].
   """
 
   def score_fn(params, windows, key, *extra):
     check_windows(length, dims, windows)
+    if windows["force"].shape[0] == 0:  # static: no windows, no network call (its reshapes need N > 0)
+      return jnp.zeros((0,), jnp.float32)
     finite = {r: jnp.isfinite(windows[r]) for r in ROLES}
     ok = _all_finite(finite, jnp)
     clean = {r: jnp.where(finite[r], windows[r], 0.0) for r in ROLES}
@@ -233,10 +237,13 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
   Every chunk has the same shape (the last one is padded), so the function compiles once; each
   chunk draws its noise from fold_in(key, chunk index), so results do not depend on N's remainder.
   Any non-finite score is an error naming the windows: an evaluation of broken data has no answer.
+  N = 0 gives an empty [0] without calling score_fn.
   """
   if int(batch_size) < 1:
     raise ValueError(f"batch_size must be >= 1 (windows per scorer call), got {batch_size}")
   n = len(windows["force"])
+  if n == 0:
+    return np.zeros(0, np.float32)
   out = np.empty(n, np.float32)
   for i, s in enumerate(range(0, n, batch_size)):
     chunk = {k: np.asarray(v[s:s + batch_size]) for k, v in windows.items()}
@@ -266,6 +273,8 @@ def bucketed(score_fn, buckets=(1, 8, 32, 128, 256)):
 
   def fn(params, windows, key):
     n = len(windows["force"])
+    if n == 0:
+      return jnp.zeros((0,), jnp.float32)
     size = next((b for b in buckets if b >= n), None)
     if size is None:
       raise ValueError(f"{n} windows exceed the largest bucket ({buckets[-1]}); use scoring.score_batched")

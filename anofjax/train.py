@@ -14,6 +14,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 
 import flax
 import jax
@@ -24,6 +25,7 @@ import optax
 import tqdm
 
 from anofjax import checkpoint, methods, sharding
+from anofjax import workdir as workdir_lib
 from anofjax.data import scaling
 from anofjax.methods.base import Model
 
@@ -113,7 +115,8 @@ def _deferred_interrupt():
 def _log(workdir: str, record: dict) -> None:
   if jax.process_index():  # multi-host: one process writes
     return
-  with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
+  path = os.path.join(workdir, "metrics.jsonl")
+  with workdir_lib.writing(path), open(path, "a") as f:
     f.write(json.dumps(record) + "\n")
 
 
@@ -128,50 +131,66 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   """
   tc = config.train
   train_w = splits["train"]
+  check_training_windows(len(train_w), tc.batch_size, workdir)
   dims = {"force": train_w.force.shape[-1], "state": train_w.state.shape[-1], "cond": train_w.cond.shape[-1]}
   model = methods.from_config(config, dims)
   tx = make_optimizer(tc)
   key = jax.random.PRNGKey(tc.seed)
   scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond,
-                               config.data.get("state_scaling", "minmax"))
+                               config.data.get("state_scaling", "minmax"),
+                               names=scaling.channel_names(splits.get("meta", {})))
   mesh = sharding.make_mesh(config.parallel.devices)
   sharding.check_divisible(tc.batch_size, mesh, "train.batch_size")
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
   meta = dict(recipe=model.recipe, config=defining_config(config), scaler=scaling.to_json(scaler))
-  os.makedirs(workdir, exist_ok=True)
-  mngr, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
-  start = int(state.step)
-  # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
-  step_fn = sharding.jit_train_step(
-      make_train_step(model, tx, tc.ema_decay, jax.random.fold_in(key, 0x5EED), scaler), mesh)
-  host = {k: getattr(train_w, k) for k in ("force", "state", "cond")}
-  bar = tqdm.tqdm(range(start, tc.steps), initial=start, total=tc.steps, desc="train", disable=not progress)
-  t0, losses = time.perf_counter(), []
-  with _deferred_interrupt() as interrupt:
-    for step in bar:
-      idx = batch_indices(tc.seed, step, len(train_w), tc.batch_size)
-      state, loss = step_fn(state, sharding.shard_batch(mesh, {k: v[idx] for k, v in host.items()}))
-      losses.append(loss)
-      done = step + 1
-      if done % tc.log_every == 0 or done == tc.steps:
-        mean_loss = float(jnp.mean(jnp.stack(losses)))
-        if not np.isfinite(mean_loss):
-          raise FloatingPointError(f"training loss became {mean_loss} at step {done}; lower train.learning_rate")
-        rate = len(losses) / (time.perf_counter() - t0)
-        bar.set_postfix(loss=f"{mean_loss:.4f}")
-        _log(workdir, dict(step=done, loss=mean_loss, steps_per_s=rate))
-        t0, losses = time.perf_counter(), []
-      if done % tc.save_every == 0 or interrupt["hit"]:
-        checkpoint.save(mngr, done, state, meta, force=interrupt["hit"])
-      if interrupt["hit"] or (stop_after is not None and done >= stop_after):
-        bar.close()
-        mngr.wait_until_finished()
-        mngr.close()
-        if interrupt["hit"]:
-          raise Interrupted(workdir, done)
-        return model, state, scaler
-  if mngr.latest_step() != tc.steps:
-    checkpoint.save(mngr, tc.steps, state, meta, force=True)
-  mngr.wait_until_finished()
-  mngr.close()
+  # Locked before the first write: a second trainer would interleave metrics.jsonl and race orbax's steps.
+  with workdir_lib.lock(workdir, enabled=jax.process_index() == 0), \
+       workdir_lib.writing(os.path.join(workdir, "checkpoints")):
+    mngr, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
+    start = int(state.step)
+    # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
+    step_fn = sharding.jit_train_step(
+        make_train_step(model, tx, tc.ema_decay, jax.random.fold_in(key, 0x5EED), scaler), mesh)
+    host = {k: getattr(train_w, k) for k in ("force", "state", "cond")}
+    bar = tqdm.tqdm(range(start, tc.steps), initial=start, total=tc.steps, desc="train", disable=not progress)
+    t0, losses = time.perf_counter(), []
+    with _deferred_interrupt() as interrupt:
+      for step in bar:
+        idx = batch_indices(tc.seed, step, len(train_w), tc.batch_size)
+        state, loss = step_fn(state, sharding.shard_batch(mesh, {k: v[idx] for k, v in host.items()}))
+        losses.append(loss)
+        done = step + 1
+        if done % tc.log_every == 0 or done == tc.steps:
+          mean_loss = float(jnp.mean(jnp.stack(losses)))
+          if not np.isfinite(mean_loss):
+            raise FloatingPointError(f"training loss became {mean_loss} at step {done}; lower train.learning_rate")
+          rate = len(losses) / (time.perf_counter() - t0)
+          bar.set_postfix(loss=f"{mean_loss:.4f}")
+          _log(workdir, dict(step=done, loss=mean_loss, steps_per_s=rate))
+          t0, losses = time.perf_counter(), []
+        if done % tc.save_every == 0 or interrupt["hit"]:
+          checkpoint.save(mngr, done, state, meta, force=interrupt["hit"])
+        if interrupt["hit"] or (stop_after is not None and done >= stop_after):
+          bar.close()
+          mngr.wait_until_finished()
+          mngr.close()
+          if interrupt["hit"]:
+            raise Interrupted(workdir, done)
+          return model, state, scaler
+    if mngr.latest_step() != tc.steps:
+      checkpoint.save(mngr, tc.steps, state, meta, force=True)
+    mngr.wait_until_finished()
+    mngr.close()
   return model, state, scaler
+
+
+def check_training_windows(n: int, batch_size: int, workdir: str) -> None:
+  """No training windows is a ValueError; fewer than one batch a warning: each step then draws the same
+  few windows again, and a run that "trained" on one window says nothing of the task."""
+  if n == 0:
+    raise ValueError(f"{workdir}: the training split has no windows; give the config training data "
+                     "(config.data.episodes.train, data.n_train, or recordings in train/)")
+  if n < batch_size:
+    warnings.warn(f"{workdir}: the training split has {n} window(s), fewer than train.batch_size={batch_size}: "
+                  f"every step draws {batch_size} of the same {n} (with repeats); give it more training data "
+                  "(config.data.episodes.train, data.n_train) or lower --config.train.batch_size", stacklevel=3)

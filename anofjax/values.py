@@ -14,19 +14,20 @@ import math
 def number(name: str, value, lo=None, hi=None, lo_open: bool = False, hi_open: bool = False,
            integer: bool = False, fix: str = "") -> float:
   """`value` as a float (an int if `integer`), or ValueError naming `name`, the value, the allowed range
-  and `fix`. NaN and +-inf are always refused; lo/hi bound the value (open: strictly)."""
+  and `fix`. A bool or a string is no number; NaN and +-inf are always refused; lo/hi bound the value
+  (open: strictly)."""
   what = "an integer" if integer else "a number"
   hint = f"; {fix}" if fix else ""
+  if isinstance(value, (bool, str, bytes)) or getattr(value, "dtype", None) == bool:
+    raise ValueError(f"{name} = {value!r}: must be {what}{hint}")
   try:
     v = float(value)
   except (TypeError, ValueError):
     raise ValueError(f"{name} = {value!r}: must be {what}{hint}") from None
-  if isinstance(value, bool) or (integer and not (math.isfinite(v) and v.is_integer())):
-    if math.isfinite(v) or isinstance(value, bool):
-      raise ValueError(f"{name} = {value!r}: must be {what}{hint}")
   if not math.isfinite(v):
-    raise ValueError(f"{name} = {value!r}: must be finite (a NaN or infinite value would never, or always, "
-                     f"alarm){hint}")
+    raise ValueError(f"{name} = {value!r}: must be finite{hint}")
+  if integer and not v.is_integer():
+    raise ValueError(f"{name} = {value!r}: must be {what}{hint}")
   too_low = lo is not None and (v <= lo if lo_open else v < lo)
   too_high = hi is not None and (v >= hi if hi_open else v > hi)
   if too_low or too_high:

@@ -222,7 +222,8 @@ def test_a_damaged_scorer_file_is_refused_naming_the_file(tmp_path):
 
 
 def test_a_v1_scorer_file_without_checksum_loads_with_a_warning(tmp_path):
-  """A file exported before checksums (format v1) -> it loads and scores, with a warning that it cannot be verified."""
+  """A file exported before checksums (format v1) -> refused, unless loaded with allow_unverified=True: then it
+  loads and scores, with a warning that it cannot be verified (tests/test_bad_input_integrity.py: v2 too)."""
   path = str(tmp_path / "s.anofjax")
   _export_tiny(path)
   with zipfile.ZipFile(path) as z:
@@ -232,8 +233,10 @@ def test_a_v1_scorer_file_without_checksum_loads_with_a_warning(tmp_path):
   meta["format"] = "anofjax-scorer-v1"
   members["meta.json"] = json.dumps(meta)
   _rewrite(path, members)
+  with pytest.raises(ValueError, match="has no checksum.*allow_unverified=True"):
+    export.load(path)
   with pytest.warns(UserWarning, match="cannot be verified"):
-    call, meta = export.load(path)
+    call, meta = export.load(path, allow_unverified=True)
   score = call(np.full((1, 4, 2), 2.0, np.float32), np.zeros((1, 4, 1), np.float32), np.zeros((1, 1), np.float32),
                np.zeros(2, np.uint32))
   np.testing.assert_allclose(score, [2.0 * GAIN], rtol=1e-6)

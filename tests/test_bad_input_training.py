@@ -110,7 +110,8 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(trained
   wd = _copy(trained, tmp_path / "wd")
   with open(os.path.join(wd, "checkpoints", "20", "meta", "metadata"), "w") as f:
     f.write('{"spec": ')  # cut off mid-write
-  with pytest.warns(UserWarning, match=r"checkpoint step\(s\) \[20\] are damaged .*JSONDecodeError.*using step 10"):
+  with pytest.warns(UserWarning, match=r"checkpoint step\(s\) \[20\] are damaged .*ChecksumError.*meta/metadata.*"
+                                       r"using step 10"):
     restored = checkpoint.restore(wd)
   assert restored["step"] == 10
 

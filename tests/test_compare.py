@@ -157,7 +157,8 @@ def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
 
 def test_comparison_runs_on_a_csv_layout_with_peers_and_every_metric(tmp_path, monkeypatch):
   """compare --config configs/csv.py:smoke --config.data.root=ROOT: every method on the user's recordings;
-  comparison.csv in long format with the newer metrics; a finished cell of other data is refused."""
+  comparison.csv in long format with the newer metrics; a finished cell of other data is refused, naming
+  the files that differ (compare's data fingerprint, before the config's data.root is compared)."""
   from anofjax import checkpoint
   from test_csv_source import _layout
 
@@ -177,7 +178,8 @@ def test_comparison_runs_on_a_csv_layout_with_peers_and_every_metric(tmp_path, m
   auroc = {r["method"]: float(r["mean"]) for r in rows if r["metric"] == "AUROC"}
   assert auroc["KNN (window statistics)"] > 0.9  # a +3 bump on three force channels
   other = _layout(str(tmp_path / "rec2"), n_train=8, seed=1)
-  with pytest.raises(checkpoint.ConfigMismatchError, match="data.root"):
+  with pytest.raises(checkpoint.ConfigMismatchError, match=r"fitted on other data than .*rec2 holds now "
+                                                           r"\(calibration/ep00\.csv: replaced"):
     compare.main(args + [f"--out={tmp_path / 'out2'}", f"--config.data.root={other}"])
 
 

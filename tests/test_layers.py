@@ -10,7 +10,7 @@ PKG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 
 
 # Bottom-up. A module may import from its own layer or a lower one.
 LAYERS = [
-    ("data", ("anofjax.data", "anofjax.cli")),
+    ("data", ("anofjax.data", "anofjax.cli", "anofjax.values")),
     ("simulator", ("anofjax.sim",)),
     ("sources", ("anofjax.sources",)),
     ("model core", ("anofjax.schedule", "anofjax.unet", "anofjax.diffusion")),
@@ -20,7 +20,7 @@ LAYERS = [
     ("experiment", ("anofjax.train", "anofjax.sharding", "anofjax.detectors", "anofjax.evaluation",
                     "anofjax.metrics", "anofjax.range_metrics", "anofjax.config_validation", "anofjax.experiment",
                     "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay", "anofjax.compare",
-                    "anofjax.selection")),
+                    "anofjax.selection", "anofjax.workdir")),
 ]
 
 

@@ -134,6 +134,6 @@ def test_exported_scorer_matches_the_in_process_scorer(tmp_path):
        "cond": rng.uniform(-1, 1, (3, 1)).astype(np.float32)}
   key = jax.random.PRNGKey(4)
   np.testing.assert_allclose(call(w["force"], w["state"], w["cond"], key), jax.jit(fn)(params, w, key), rtol=1e-5)
-  assert meta["threshold"] == 0.7 and meta["length"] == 8 and meta["format"] == "anofjax-scorer-v2"
+  assert meta["threshold"] == 0.7 and meta["length"] == 8 and meta["format"] == "anofjax-scorer-v3"
   with pytest.raises(ValueError, match="exported for batches of 3"):
     call(w["force"][:2], w["state"][:2], w["cond"][:2], key)

@@ -18,14 +18,16 @@ extension is matched case-insensitively (ep01.CSV is an episode), and anything e
                file that labels any step is refused (they must be normal)
   time         optional time column in seconds: must increase, and sets the sampling rate (1 / median
                step, per file); files whose rates differ by more than `data.rate_tolerance` (relative)
-               are refused. Without it (`columns.time` empty) `data.rate_hz` is used
+               are refused. Without it (`columns.time` empty) `data.rate_hz` is used. Either rate must
+               lie in RATE_RANGE_HZ (5 Hz .. 100 kHz): a time column in milliseconds would otherwise
+               pass as 0.1 Hz and stretch every delay a thousandfold
 
 Only the columns the config names are read; other columns (a text note, unused channels) are ignored.
 Files are read in name order. Anything that would become a NaN score or a silent wrong result is an
 error naming the file, the column and, where it applies, the row (the line of the file): a missing or
 duplicated column, a ';'- or tab-separated file, a file that is not UTF-8, a non-numeric or non-finite
 value or one beyond the float32 range, time that does not increase, files at different sampling
-rates, an episode shorter than the window.
+rates, a rate outside RATE_RANGE_HZ, an episode shorter than the window.
 """
 
 from __future__ import annotations
@@ -40,10 +42,17 @@ import numpy as np
 from anofjax.data import episodes as episodes_lib
 from anofjax.data import holdout
 from anofjax.data import rotations
+from anofjax.values import number
 
 SPLITS = episodes_lib.SPLITS
 LABELLED = ("validation", "test")  # the splits whose files carry anomalies and the label column
 F32_MAX = float(np.finfo(np.float32).max)
+# Force-torque sensors sample at tens of Hz to tens of kHz. The floor is 5 Hz, not 1 Hz: a 1 kHz sensor
+# (a Franka arm) stamped in milliseconds measures exactly 1 Hz.
+RATE_RANGE_HZ = (5.0, 1e5)
+# Time units a column is often written in, as factors on the rate read as seconds.
+TIME_UNITS = (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9), ("minutes", 1 / 60),
+              ("hours", 1 / 3600))
 
 
 class CSVFormatError(episodes_lib.EpisodeFormatError):
@@ -161,6 +170,9 @@ def read_episode(path: str, columns, split: str, length: int) -> dict:
                            f"({t[i]} -> {t[i + 1]}); sort the samples or remove duplicates")
     # the median ignores a few dropped or late samples; 6 digits hide float noise in the stamps
     rate = float(f"{1.0 / np.median(step):.6g}")
+    check_rate(rate, f"{path}: column '{columns.time}' (time) gives {rate:g} Hz (1 / median step "
+                     f"{np.median(step):g})", "convert the column to seconds, or leave config.data.columns.time "
+                     "empty and set --config.data.rate_hz")
   if columns.label and columns.label in header:
     label = _columns(path, table, [columns.label], "label")[:, 0]
     if not np.isin(label, (0, 1)).all():
@@ -179,6 +191,30 @@ def read_episode(path: str, columns, split: str, length: int) -> dict:
   return dict(force=force, state=state, cond=cond, label=label.astype(np.uint8),
               kind="anomalous" if len(on) else "normal", onset=float(on[0]) if len(on) else 0.0,
               duration=float(len(on)), magnitude=0.0, rate_hz=rate, info=info)
+
+
+def split_folders(root: str) -> list[str]:
+  """The splits `load` reads a folder of ROOT for: validation only where ROOT/validation exists."""
+  return [s for s in SPLITS if s != "validation" or os.path.isdir(os.path.join(root, "validation"))]
+
+
+def read_files(root: str) -> list[str]:
+  """Every file `load(root, ...)` reads, in its order (for a fingerprint of the data a run saw)."""
+  return [f for s in split_folders(root) for f in split_files(os.path.join(root, s))[0]]
+
+
+def check_rate(rate: float, what: str, fix: str, measured: bool = True) -> None:
+  """CSVFormatError `what`, the plausible range, (`measured`: the time units that would put `rate` inside
+  it) and `fix`, if `rate` (Hz, measured from a time column or configured) lies outside RATE_RANGE_HZ."""
+  lo, hi = RATE_RANGE_HZ
+  if lo <= rate <= hi:
+    return
+  # the units that give a typical rate (10 Hz .. 10 kHz), else those that give a plausible one
+  fits = [(u, f) for u, f in TIME_UNITS if 10.0 <= rate * f <= 1e4] or [(u, f) for u, f in TIME_UNITS
+                                                                        if lo <= rate * f <= hi]
+  guesses = [f"{unit}? (then the rate is {rate * f:.6g} Hz)" for unit, f in fits]
+  hint = f"; is the time column in {' or '.join(guesses)}" if guesses and measured else ""
+  raise CSVFormatError(f"{what}, outside the {lo:g} Hz .. {hi:g} Hz of a force-torque recording{hint}; {fix}")
 
 
 def split_files(folder: str) -> tuple[list[str], list[str]]:
@@ -224,7 +260,7 @@ def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float 
   rates = _RateCheck(rate_tolerance)
   recs, ignored = {}, {}
   own_validation = os.path.isdir(os.path.join(root, "validation"))
-  folders = [s for s in SPLITS if s != "validation" or own_validation]
+  folders = split_folders(root)
   for split in folders:
     folder = os.path.join(root, split)
     files, ignored[split] = split_files(folder)
@@ -238,7 +274,16 @@ def load(root: str, columns, length: int, rate_hz: float, rate_tolerance: float 
       if r["rate_hz"] is not None:
         rates.add(f, r["rate_hz"])
       recs[split].append(r)
-  rate = float(f"{np.median(rates.rates):.6g}") if rates.rates else rate_hz
+  if rates.rates:
+    rate = float(f"{np.median(rates.rates):.6g}")
+  else:
+    try:
+      rate = number("config.data.rate_hz", rate_hz, lo=0.0, lo_open=True)
+    except ValueError as e:
+      raise CSVFormatError(f"{root}: {e}; set --config.data.rate_hz to the sensor rate in Hz") from None
+    check_rate(rate, f"{root}: config.data.rate_hz = {rate:g} Hz (the files have no time column)",
+               "set --config.data.rate_hz to the sensor rate in Hz, or name the time column in "
+               "config.data.columns.time", measured=False)
   names = dict(force_names=list(columns.force),
                state_names=list(columns.state) + [f"{'_'.join(g)}_6d{k}" for g in columns.quaternions
                                                   for k in range(6)],

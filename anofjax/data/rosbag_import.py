@@ -8,7 +8,8 @@ The wrench topic (geometry_msgs/msg/WrenchStamped) sets the time base: one row p
 its header stamp. The pose topic (geometry_msgs/msg/PoseStamped, e.g. the gripper relative to the
 object) is held from its latest message at or before each wrench stamp; wrench samples before the
 first pose are dropped. Columns: time (s from the first row), fx fy fz tx ty tz, px py pz, qx qy qz qw,
-label (1 inside any --label_spans interval, seconds from the first row). Use them with configs/csv.py:
+label (1 inside any --label_spans interval, seconds from the first row; a span that labels no row, e.g.
+one given in bag time or past the end, is refused). Use them with configs/csv.py:
 --config.data.columns.state="('px','py','pz')" --config.data.columns.quaternions="(('qx','qy','qz','qw'),)".
 """
 
@@ -74,14 +75,32 @@ def parse_spans(text: str) -> list[tuple[float, float]]:
   return spans
 
 
-def to_csv(rows: np.ndarray, spans, path: str) -> None:
+def labels(rows: np.ndarray, spans) -> np.ndarray:
+  """[T] 0/1: 1 at the rows [T, 14] whose time from the first row lies in a span [lo, hi) s, or ValueError
+  naming a span that labels no row, the recording's time range and the fix."""
   t = rows[:, 0] - rows[0, 0]
   label = np.zeros(len(t))
   for lo, hi in spans:
-    label[(t >= lo) & (t < hi)] = 1
+    inside = (t >= lo) & (t < hi)
+    if not inside.any():
+      stamped = rows[0, 0] <= lo <= rows[-1, 0]
+      hint = (f"; {lo:g} lies within the bag's own stamps ({rows[0, 0]:.3f} .. {rows[-1, 0]:.3f}): subtract the "
+              f"first row's stamp {rows[0, 0]:.3f}") if stamped else ""
+      raise ValueError(f"--label_spans: {lo:g}:{hi:g} labels no row: the recording runs 0 .. {t[-1]:.3f} s "
+                       f"({len(t)} rows, seconds from the first row){hint}; give each span as START:END in seconds "
+                       "from the first row, inside the recording and at least one sample step long")
+    label[inside] = 1
+  return label
+
+
+def to_csv(rows: np.ndarray, spans, path: str) -> int:
+  """Write rows [T, 14] and their labels to `path`; the number of labelled rows."""
+  t = rows[:, 0] - rows[0, 0]
+  label = labels(rows, spans)  # before anything is written: a refused span leaves no file
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
   out = np.column_stack([t, rows[:, 1:], label])
   np.savetxt(path, out, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+  return int(label.sum())
 
 
 def _define(fv: flags.FlagValues) -> None:
@@ -98,8 +117,10 @@ def _define(fv: flags.FlagValues) -> None:
 def main(argv=None) -> None:
   args = cli.parse(_define, argv, "python -m anofjax.data.rosbag_import", __doc__)
   rows = read_bag(args.bag, args.wrench_topic, args.pose_topic)
-  to_csv(rows, parse_spans(args.label_spans), args.out)
-  print(f"{args.out}: {len(rows)} rows, {rows[-1, 0] - rows[0, 0]:.2f} s")
+  spans = parse_spans(args.label_spans)
+  labelled = to_csv(rows, spans, args.out)
+  print(f"{args.out}: {len(rows)} rows, {rows[-1, 0] - rows[0, 0]:.2f} s, {labelled} labelled anomalous "
+        f"({len(spans)} span{'' if len(spans) == 1 else 's'})")
 
 
 if __name__ == "__main__":

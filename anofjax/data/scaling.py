@@ -8,6 +8,12 @@ range. Each knot mixes in 1 / MAX_GAIN of the evenly spaced one, so no segment i
 times steeper than the linear map (a channel parked at one value would otherwise amplify its jitter
 without bound).
 
+A channel (near-)constant in training (a fixed bolt height, a dead torque axis) carries nothing to learn,
+and min-max over its zero range would map test jitter of 1e-3 to +-2000. It is fitted with a warning
+naming the role and channel, and scaled by its level instead: lo = c, hi = c + 2 max(|c|, 1), so it maps
+to (x - c) / max(|c|, 1) - 1: c itself to -1, as before, and a deviation stays the size it is relative to
+the level.
+
 The constants are a plain pytree ({"lo": [D], "hi": [D]} per role, plus "knots": [K, D] in [0, 1] for a
 quantile map) that travels inside the scorer's params, so raw sensor units go in and nothing outside
 the params is needed to score.
@@ -15,20 +21,28 @@ the params is needed to score.
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-# A channel that never varies in training (e.g. a fixed bolt height) would divide by ~0.
+# A channel whose training range is below MIN_RANGE times max(|level|, 1) is constant (float noise at most).
+# apply's floor on the range keeps scalers fitted before constant channels were widened finite.
 MIN_RANGE = 1e-6
 KINDS = ("minmax", "quantile")
 QUANTILE_KNOTS = 33
 MAX_GAIN = 20.0
 
 
-def fit(x: np.ndarray, kind: str = "minmax") -> dict:
+class ConstantChannelWarning(UserWarning):
+  """A channel does not vary in the training data; it is scaled by its level, not its (zero) range."""
+
+
+def fit(x: np.ndarray, kind: str = "minmax", role: str = "", names=None) -> dict:
   """Per-channel constants of x [..., D]: {"lo": [D], "hi": [D]} (float32), and "knots" [K, D] for
-  kind="quantile"."""
+  kind="quantile". A constant channel gets hi = lo + 2 max(|lo|, 1) and evenly spaced knots, with a
+  ConstantChannelWarning naming `role` and the channel (index, and names [D] where given)."""
   if kind not in KINDS:
     raise ValueError(f"unknown scaling {kind!r}; use one of {KINDS}")
   d = x.shape[-1]
@@ -36,10 +50,28 @@ def fit(x: np.ndarray, kind: str = "minmax") -> dict:
   if flat.shape[0] == 0:
     return {"lo": np.zeros(x.shape[-1], np.float32), "hi": np.ones(x.shape[-1], np.float32)}
   lo, hi = flat.min(0), flat.max(0)
+  level = np.maximum(np.abs(lo), 1.0)
+  flat_channel = hi - lo <= MIN_RANGE * level
+  if flat_channel.any():
+    _warn_constant(role, names, np.flatnonzero(flat_channel), lo, hi - lo)
+  # knots of the unwidened channels: a constant one is all zeros there, which gives the evenly spaced knots
+  u = (flat - lo) / np.maximum(hi - lo, MIN_RANGE)
+  hi = np.where(flat_channel, lo + 2.0 * level, hi)  # lo stays: the constant itself still maps to -1
   out = {"lo": lo.astype(np.float32), "hi": hi.astype(np.float32)}
   if kind == "quantile":
-    out["knots"] = quantile_knots((flat - lo) / np.maximum(hi - lo, MIN_RANGE)).astype(np.float32)
+    out["knots"] = quantile_knots(np.where(flat_channel, 0.0, u)).astype(np.float32)
   return out
+
+
+def _warn_constant(role: str, names, idx: np.ndarray, level: np.ndarray, rng: np.ndarray) -> None:
+  what = lambda j: f"{j} ({names[j]!r})" if names is not None and j < len(names) else f"{j}"
+  listed = ", ".join(f"{what(j)} at {level[j]:.6g} (range {rng[j]:.3g})" for j in idx[:8])
+  more = f" and {len(idx) - 8} more" if len(idx) > 8 else ""
+  warnings.warn(f"{role or 'input'} channel(s) {listed}{more} constant in the training data: nothing to learn "
+                "there, and min-max over a zero range would turn test jitter of 1e-3 into +-2000; scaled by "
+                "max(|level|, 1) instead. If it should vary, record training data where it does; if it never "
+                f"does, it can be left out (config.data.columns{'.' + role if role else ''} for CSV recordings)",
+                ConstantChannelWarning, stacklevel=3)
 
 
 def quantile_knots(u: np.ndarray, k: int = QUANTILE_KNOTS, max_gain: float = MAX_GAIN) -> np.ndarray:
@@ -53,9 +85,20 @@ def quantile_knots(u: np.ndarray, k: int = QUANTILE_KNOTS, max_gain: float = MAX
   return (1.0 - a) * q + a * even
 
 
-def fit_windows(force: np.ndarray, state: np.ndarray, cond: np.ndarray, state_kind: str = "minmax") -> dict:
-  """Constants per role; the force is always min-max (it is what the diffusion noises)."""
-  return {"force": fit(force), "state": fit(state, state_kind), "cond": fit(cond)}
+def fit_windows(force: np.ndarray, state: np.ndarray, cond: np.ndarray, state_kind: str = "minmax",
+                names: dict | None = None) -> dict:
+  """Constants per role; the force is always min-max (it is what the diffusion noises). names: optional
+  {role: [D] channel names} (an episode meta's force_names, state_names, cond_names) for the warnings."""
+  names = names or {}
+  return {"force": fit(force, role="force", names=names.get("force")),
+          "state": fit(state, state_kind, role="state", names=names.get("state")),
+          "cond": fit(cond, role="cond", names=names.get("cond"))}
+
+
+def channel_names(meta: dict) -> dict:
+  """{role: [D] names} from an episode meta's force_names, state_names, cond_names (those it has), for
+  fit_windows' warnings."""
+  return {role: meta[f"{role}_names"] for role in ("force", "state", "cond") if f"{role}_names" in meta}
 
 
 def apply(s: dict, x):
