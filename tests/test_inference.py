@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import anofjax
-from anofjax import detectors, export, methods, scoring
+from anofjax import checkpoint, detectors, export, methods, scoring
 from anofjax.methods import anofdiff
 
 
@@ -130,6 +130,7 @@ def test_a_checkpoint_that_stored_its_recipe_under_the_old_name_spec_loads_and_s
     meta = json.loads(path.read_text())
     meta["spec"] = meta.pop("recipe")
     path.write_text(json.dumps(meta))
+    (path.parent.parent / checkpoint.CHECKSUMS).unlink()  # such workdirs predate checksums too
   w, key = _windows(cfg), jax.random.PRNGKey(1)
   old = anofjax.inference.load(str(wd))
   new = anofjax.inference.load(workdir)
