@@ -269,6 +269,27 @@ def _gpd_level(m: np.ndarray, p: float) -> float:
   return u + float(stats.genpareto.ppf(1.0 - p / GPD_TAIL, shape, 0.0, scale))
 
 
+def check_settings(kinds, target_per_h: float, k: int = 1, n: int = 1, ref_quantile: float = 0.95,
+                   low_quantile: float = 0.9, prefix: str = "", kinds_name: str = "kind") -> None:
+  """ValueError naming the setting (`prefix` + its name: "--" for a flag), its value and the fix for rule
+  kinds, a target rate, persistence's k of n or a quantile that `calibrate` cannot use."""
+  bad = [kd for kd in kinds if kd not in KINDS]
+  if bad:
+    raise ValueError(f"{kinds_name}: unknown alarm rule(s) {bad}; use some of {KINDS}")
+  values.number(f"{prefix}target_per_h", target_per_h, lo=0, lo_open=True,
+                fix=f"false alarms per hour of normal operation to calibrate for, e.g. {prefix}target_per_h=1")
+  for name, v in (("k", k), ("n", n)):
+    values.number(f"{prefix}{name}", v, lo=1, integer=True, fix="persistence alarms when k of the last n scores exceed "
+                  "its level")
+  if k > n:
+    raise ValueError(f"{prefix}k = {k}, {prefix}n = {n}: persistence alarms when k of the last n scores exceed its "
+                     f"level, so it needs integers 1 <= k <= n; pass {prefix}k at most {prefix}n")
+  for name, q, what, example in (("ref_quantile", ref_quantile, "CUSUM's reference is", 0.95),
+                                 ("low_quantile", low_quantile, "hysteresis re-arms below", 0.9)):
+    values.number(f"{prefix}{name}", q, lo=0, hi=1, lo_open=True, hi_open=True,
+                  fix=f"{what} this quantile of the normal scores, e.g. {prefix}{name}={example}")
+
+
 def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,
               n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9,
               not_ready: int | None = None) -> Rule:
@@ -282,17 +303,10 @@ def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: s
   not_ready: see `ready_steps`.
   Every argument is checked before any score is read: a ValueError names the one out of range.
   """
-  if kind not in KINDS:
-    raise ValueError(f"alarm rule kind must be one of {KINDS}, got {kind!r}")
+  check_settings((kind,), target_per_h, k, n, ref_quantile, low_quantile)
   if fit not in FITS:
     raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
   values.number("rate_hz", rate_hz, lo=0, lo_open=True, fix="the sensor rate in Hz of the scored samples")
-  values.number("target_per_h", target_per_h, lo=0, lo_open=True,
-                fix="e.g. 1.0 for one false stop per hour of normal operation")
-  for name, q in (("ref_quantile", ref_quantile), ("low_quantile", low_quantile)):
-    values.number(name, q, lo=0, hi=1, lo_open=True, hi_open=True, fix="a quantile of the normal scores")
-  if kind == "persistence":
-    Rule("persistence", 0.0, k=k, n=n)
   runs = [np.asarray(r, np.float64) for r in runs]
   for i, r in enumerate(runs):
     if (~np.isfinite(r) & ready_steps(r, not_ready)).any():

@@ -185,23 +185,10 @@ def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) 
 def check_rule_settings(kinds, target_per_h: float, fit: str, k: int = 3, n: int = 5, ref_quantile: float = 0.95,
                         low_quantile: float = 0.9, kinds_flag: str = "--alarm_rules") -> None:
   """ValueError naming the flag, its value and the fix for an alarm-rule setting that cannot hold, before
-  any scoring (alarms.calibrate checks them too, but only after the scores it calibrates on)."""
-  bad = [kd for kd in kinds if kd not in alarms.KINDS]
-  if bad:
-    raise ValueError(f"{kinds_flag}: unknown alarm rule(s) {bad}; use some of {alarms.KINDS}")
+  any scoring (alarms.calibrate checks them too, but only once the scores it calibrates on exist)."""
   if fit not in alarms.FITS:
     raise ValueError(f"--fit = {fit!r}: must be one of {alarms.FITS}")
-  values.number("--target_per_h", target_per_h, lo=0, lo_open=True,
-                fix="false alarms per hour of normal operation the rules are calibrated for, e.g. --target_per_h=1")
-  for name, v in (("--k", k), ("--n", n)):
-    values.number(name, v, lo=1, integer=True, fix="persistence alarms when k of the last n scores exceed its level")
-  if k > n:
-    raise ValueError(f"--k = {k}, --n = {n}: persistence alarms when k of the last n scores exceed its level, so it "
-                     "needs integers 1 <= k <= n; pass --k at most --n")
-  values.number("--ref_quantile", ref_quantile, lo=0, hi=1, lo_open=True, hi_open=True,
-                fix="CUSUM's reference is this quantile of the normal scores, e.g. --ref_quantile=0.95")
-  values.number("--low_quantile", low_quantile, lo=0, hi=1, lo_open=True, hi_open=True,
-                fix="hysteresis re-arms below this quantile of the normal scores, e.g. --low_quantile=0.9")
+  alarms.check_settings(kinds, target_per_h, k, n, ref_quantile, low_quantile, prefix="--", kinds_name=kinds_flag)
 
 
 def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
