@@ -9,9 +9,8 @@ import sys
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from anofjax import config_validation, detectors, evaluation, sharding
+from anofjax import experiment, sharding
 from anofjax import workdir as workdir_lib
-from anofjax import sources
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", None, "The config the workdir was trained with.", lock_config=True)
@@ -23,13 +22,9 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
   config, workdir = FLAGS.config, FLAGS.workdir
-  config_validation.validate(config)
   try:
-    workdir_lib.check_writable(workdir)  # eval.json and scores.npz go there: refused before the scoring
     sharding.initialize_distributed(config.parallel)
-    detector = detectors.restore(config, workdir)
-    splits = sources.load_splits(config.data)
-    evaluation.evaluate_and_write(config, workdir, detector, splits)
+    experiment.evaluate(config, workdir)
   except workdir_lib.WorkdirError as e:  # read-only or full: the message is the whole story
     print(f"evaluate.py: {e}", file=sys.stderr, flush=True)
     sys.exit(1)

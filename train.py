@@ -43,7 +43,7 @@ def default_workdir(config) -> str:
   """runs/<task> for AnoF-Diff, runs/<task>-ablation (-ablation_nocond) for its ablation (without c),
   runs/<task>-<method> otherwise."""
   m = config.model
-  ablations = {"force": "", "joint": "-ablation", "all": "-ablation_nocond"}
+  ablations = {"force": "", "force_state_cond": "-ablation", "force_state": "-ablation_nocond"}
   suffix = ablations.get(m.diffuse, f"-{m.diffuse}") if m.method == "anofdiff" else f"-{m.method}"
   return f"runs/{config.data.task}{suffix}"
 

@@ -1,7 +1,7 @@
 """anofjax: one-step diffusion anomaly detection for forceful tool use (AnoF-Diff) in JAX.
 
-`anofjax.load_scorer(workdir)` -> (score_fn, params) and `anofjax.inference.load(workdir, **score)` restore a
-trained workdir for other JAX pipelines (anofjax/inference.py). Submodules load on first use, so
+`anofjax.load_scorer(workdir)` -> (score_fn, params) and `anofjax.detector.load(workdir, **score_settings)`
+restore a trained workdir for other JAX pipelines (anofjax/detector.py). Submodules load on first use, so
 `import anofjax` stays light.
 """
 
@@ -10,11 +10,11 @@ from __future__ import annotations
 import importlib
 
 
-def load_scorer(workdir: str, scorer: str | None = None, **score):
-  """(score_fn, params) of the workdir's newest intact checkpoint; see anofjax.inference.load."""
-  from anofjax import inference
+def load_scorer(workdir: str, scorer: str | None = None, **score_settings):
+  """(score_fn, params) of the workdir's detector; see anofjax.detector.load."""
+  from anofjax import detector
 
-  return inference.load_scorer(workdir, scorer, **score)
+  return detector.load_scorer(workdir, scorer, **score_settings)
 
 
 def __getattr__(name: str):

@@ -1,4 +1,4 @@
-"""Alarm rules on a stream of anomaly scores, and their calibration to a false-alarm rate per hour.
+"""Alarm rules on a stream of anomaly scores, and the fits of their levels to normal runs.
 
 A rule turns the score stream of each robot into alarms. Every rule has a statistic D_t that does not
 depend on its level, and alarms while D_t > level:
@@ -21,10 +21,13 @@ not ready; +-inf is a score (scoring.NONFINITE_SCORE: a window of bad samples), 
 the first sample alarms from the first full window on. Where the count of not-ready steps is known
 (L - 1), `not_ready` says so and every later step is ready, NaN included.
 
-`step` is the one implementation: the streaming detector calls it on [S] streams inside its jitted
+`step` is the one implementation: the streaming scorer calls it on [S] streams inside its jitted
 step, `run` scans it over an episode's [T] scores, so offline evaluation alarms exactly as the robot.
-`calibrate` sets the level for a target rate of false alarms per hour of normal operation from the
-per-run maxima of D on normal calibration runs: a run alarms iff its maximum exceeds the level.
+Two fits set a level from the scores of normal calibration runs:
+`fit_threshold`, the plain threshold rule at the max, mean + k std or a quantile of the scores
+(THRESHOLD_FITS; the paper's rules), and `fit_rule`, a rule of any kind at the level for a target
+rate of false alarms per hour of normal operation, from the per-run maxima of D (FITS: a run alarms
+iff its maximum exceeds the level).
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ from scipy import stats
 from anofjax import values
 
 KINDS = ("threshold", "persistence", "cusum", "hysteresis")
-FITS = ("gumbel", "loggumbel", "gpd", "empirical")
+THRESHOLD_FITS = ("max", "mean_std", "quantile")  # fit_threshold: of the normal scores themselves
+FITS = ("gumbel", "loggumbel", "gpd", "empirical")  # fit_rule: of the per-run maxima of D
 GPD_TAIL = 0.25  # the "gpd" fit's tail: the largest quarter of the runs' maxima
 
 
@@ -58,7 +62,7 @@ class Rule:
   def __post_init__(self):
     if self.kind not in KINDS:
       raise ValueError(f"alarm rule kind must be one of {KINDS}, got {self.kind!r}")
-    fix = "calibrate it (alarms.calibrate, online.calibrate) on normal runs with finite scores"
+    fix = "calibrate it on normal runs with finite scores (alarms.fit_rule, alarms.fit_threshold)"
     values.number(f"the {self.kind} rule's level", self.level, fix=fix)
     values.number("CUSUM's ref", self.ref, fix=fix)
     if self.low is not None:
@@ -272,7 +276,7 @@ def _gpd_level(m: np.ndarray, p: float) -> float:
 def check_settings(kinds, target_per_h: float, k: int = 1, n: int = 1, ref_quantile: float = 0.95,
                    low_quantile: float = 0.9, prefix: str = "", kinds_name: str = "kind") -> None:
   """ValueError naming the setting (`prefix` + its name: "--" for a flag), its value and the fix for rule
-  kinds, a target rate, persistence's k of n or a quantile that `calibrate` cannot use."""
+  kinds, a target rate, persistence's k of n or a quantile that `fit_rule` cannot use."""
   bad = [kd for kd in kinds if kd not in KINDS]
   if bad:
     raise ValueError(f"{kinds_name}: unknown alarm rule(s) {bad}; use some of {KINDS}")
@@ -290,14 +294,14 @@ def check_settings(kinds, target_per_h: float, k: int = 1, n: int = 1, ref_quant
                   fix=f"{what} this quantile of the normal scores, e.g. {prefix}{name}={example}")
 
 
-def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,
-              n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9,
-              not_ready: int | None = None) -> Rule:
+def fit_rule(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: str = "gumbel", k: int = 1,
+             n: int = 1, ref_quantile: float = 0.95, low_quantile: float = 0.9,
+             not_ready: int | None = None) -> Rule:
   """The Rule of `kind` whose level a normal run of the mean duration exceeds with the chance of
   `target_per_h` false alarms per hour (`level_for` on the runs' maxima of D).
 
   runs: the scores [T_i] of normal calibration runs (NaN before the first full window; any other
-    non-finite score is a ValueError: bad calibration data, see online.calibrate).
+    non-finite score is a ValueError: bad calibration data, see `fit_threshold`).
   ref_quantile: CUSUM's ref, a quantile of the normal scores (scores above it accumulate);
   low_quantile: hysteresis' re-arm level, a quantile of the normal scores (at most the level).
   not_ready: see `ready_steps`.
@@ -324,3 +328,51 @@ def calibrate(kind: str, runs: list, rate_hz: float, target_per_h: float, fit: s
   if kind == "hysteresis":
     return Rule("hysteresis", level, low=min(level, float(np.quantile(finite, low_quantile))))
   return Rule(kind, level, ref=ref, **base)
+
+
+def fit_threshold(scores_per_run, fit: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+                  not_ready: int = 0) -> Rule:
+  """The threshold rule whose level is fitted to the scores of normal calibration runs (a list of [T_i]
+  arrays, or one array).
+
+  fit: "max", the paper's online rule, the largest score over the runs; "mean_std", mean + k_std * std
+    (the paper's offline F1_c rule); "quantile", the (1 - false_alarm_rate) quantile, i.e. that target
+    rate of false alarms per scored window on normal data.
+  not_ready: leading entries of each run that are not scores (the first L-1 steps of an episode, before
+    its first full window) and are dropped. Any other NaN/inf score is a ValueError: it comes from bad
+    data, and a NaN threshold would never alarm.
+  """
+  not_ready = values.number("not_ready", not_ready, lo=0, integer=True,
+                            fix="the steps before the first full window, L - 1")
+  if fit not in THRESHOLD_FITS:
+    raise ValueError(f"unknown threshold fit {fit!r}; use 'max', 'mean_std' or 'quantile'")
+  if fit == "mean_std":
+    values.number("k_std", k_std, lo=0,
+                  fix="tau = mean + k_std * std of the normal scores; below the mean it alarms on normal data")
+  if fit == "quantile":
+    values.number("false_alarm_rate", false_alarm_rate, lo=0, hi=1, lo_open=True, hi_open=True,
+                  fix="the share of normal windows above tau, e.g. 0.01")
+  many = isinstance(scores_per_run, (list, tuple))
+  runs = [np.ravel(r)[not_ready:] for r in (scores_per_run if many else [scores_per_run])]
+  s = np.concatenate(runs) if runs else np.zeros(0)
+  if s.size == 0:
+    raise ValueError("no calibration scores")
+  n_bad = int((~np.isfinite(s)).sum())
+  if n_bad:
+    where = []
+    for i, r in enumerate(runs):
+      pos = np.flatnonzero(~np.isfinite(r)) + not_ready
+      if len(pos):
+        shown = pos[:8].tolist() + (["..."] if len(pos) > 8 else [])
+        where.append((f"run {i} at " if many else "at ") + f"position(s) [{', '.join(map(str, shown))}]")
+    raise ValueError(f"{n_bad} of {s.size} calibration scores are not finite: {'; '.join(where)}. Likely "
+                     "NaN/inf samples in those calibration runs (a bad sensor or recording) or in the "
+                     "checkpoint, or scores of windows that were not full yet (drop them: not_ready=L-1); "
+                     "a NaN threshold would never alarm")
+  if fit == "max":
+    level = s.max()
+  elif fit == "mean_std":
+    level = s.mean() + k_std * s.std()
+  else:
+    level = np.quantile(s, 1.0 - false_alarm_rate)
+  return Rule("threshold", float(level))

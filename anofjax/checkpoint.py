@@ -2,7 +2,7 @@
 
 Storage only: the state item holds params, EMA params and optimiser state; the JSON item holds the
 model recipe, the scaling constants and the config sections that define the result, so a workdir can be
-restored without the config that made it (anofjax/inference.py rebuilds the scorer from it), and a
+restored without the config that made it (anofjax/detector.py rebuilds the detector from it), and a
 workdir made by another config is refused instead of silently resumed. Nothing here knows a method.
 
 Each step folder also holds CHECKSUMS: the SHA-256 of every file orbax wrote there, taken once the save
@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import warnings
+from typing import Callable
 
 import jax
 import orbax.checkpoint as ocp
@@ -28,6 +29,10 @@ from anofjax.data import scaling
 
 class ConfigMismatchError(ValueError):
   """The workdir holds a checkpoint trained with another config."""
+
+
+class DataChangedError(ConfigMismatchError):
+  """A workdir was fitted on other data than its config's source holds now; the message names the files."""
 
 
 class CheckpointError(RuntimeError):
@@ -164,19 +169,18 @@ def set_aside(workdir: str, steps) -> None:
     shutil.move(os.path.join(workdir, "checkpoints", str(step)), target)
 
 
-def resume(workdir: str, save_every: int, state, config: dict):
+def resume(workdir: str, save_every: int, state, check: Callable[[dict], None]):
   """(manager, state) to train on: the workdir's newest intact checkpoint, or `state` if it has none.
 
-  config: the run's defining config; a checkpoint of another one is a ConfigMismatchError (checked
-  before its state is read, whose shapes may differ). Damaged newer steps are set aside (with a
-  warning naming them), so that training writes those steps anew instead of being refused by orbax
+  check: called with the checkpoint's stored meta before its state is read (whose shapes may differ);
+  raises (ConfigMismatchError) for a checkpoint of another run. Damaged newer steps are set aside (with
+  a warning naming them), so that training writes those steps anew instead of being refused by orbax
   for steps that already exist.
   """
   mngr = manager(workdir, save_every)
 
   def restore(step):
-    meta = restore_meta(mngr, step)
-    check_same_config(meta["config"], config, workdir)
+    check(restore_meta(mngr, step))
     return restore_state(mngr, step, state)
 
   step, restored, damaged = restore_newest_intact(mngr, workdir, restore)
@@ -188,15 +192,14 @@ def resume(workdir: str, save_every: int, state, config: dict):
 
 
 # Settings that cannot change what is trained (the simulator's output does not depend on its process
-# count; logging and checkpoint intervals do not touch the parameters), so a workdir may be resumed
-# with another value.
-NOT_DEFINING = ("data.workers", "train.log_every", "train.save_every")
-# Defining settings added later, with the value every config saved before them had.
-LEGACY_DEFINING = {"data.sim_version": 1, "data.sim_noise": 1.0, "data.state_scaling": "minmax"}
+# count; logging and checkpoint intervals do not touch the parameters; where the data lie is not what
+# they are, which the data fingerprint records), so a workdir may be resumed with another value.
+NOT_DEFINING = ("data.workers", "data.root", "train.log_every", "train.save_every")
 
 
 def check_same_config(saved: dict, current: dict, workdir: str) -> None:
-  """Refuse to resume (or evaluate) a checkpoint whose defining config differs from `current`."""
+  """Refuse to resume (or evaluate) a checkpoint whose defining config differs from `current` (both in
+  today's layout: anofjax/migrate.py reads older ones)."""
   diffs = []
 
   def walk(a, b, path):
@@ -205,8 +208,6 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
     if isinstance(a, dict) and isinstance(b, dict):
       for k in sorted(set(a) | set(b)):
         key = f"{path}.{k}" if path else k
-        if k in b and k not in a and key in LEGACY_DEFINING:
-          a = dict(a, **{k: LEGACY_DEFINING[key]})
         walk(a.get(k, "<missing>"), b.get(k, "<missing>"), key)
     elif json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
       diffs.append(f"{path}: checkpoint has {a!r}, config has {b!r}")
@@ -247,7 +248,5 @@ def restore(workdir: str) -> dict:
   if step is None:
     raise FileNotFoundError(f"{workdir}: no checkpoint found under {path}; train first")
   meta, state = out
-  if "spec" in meta:  # checkpoints written before the recipe had its name
-    meta["recipe"] = meta.pop("spec")
   params = {"net": state["ema_params"], "scaler": scaling.from_json(meta["scaler"])}
   return dict(params=params, meta=meta, step=step)

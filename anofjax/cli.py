@@ -6,6 +6,7 @@ module defines nothing on absl's global FLAGS: a pipeline that imports anofjax k
 
 from __future__ import annotations
 
+import contextvars
 import re
 import sys
 from typing import Callable, Sequence
@@ -40,18 +41,13 @@ def define_int_list(name: str, default, help_string: str, fv: flags.FlagValues, 
                serializer=flags.CsvListSerializer(","))
 
 
-def define_score_settings(fv: flags.FlagValues) -> None:
-  define_int_list("timesteps", None, "AnoF-Diff's K noise levels, e.g. --timesteps=1,10,20 (default: the "
-                  "method's)", fv, lower_bound=1)
-  flags.DEFINE_enum("error", None, ["squared", "norm"], "how AnoF-Diff's error at each timestep enters the "
-                    "mean (default: the method's; the paper's score: --timesteps=1,10,20,30,40,50,60,70,80,90 "
-                    "--error=norm)", flag_values=fv)
+# The command line `parse` is reading: a config flag defines a flag per --config.* override in it.
+_ARGV = contextvars.ContextVar("argv", default=None)
 
 
-def score_settings(fv: flags.FlagValues) -> dict:
-  """The score settings given on the command line (for anofjax.inference.load)."""
-  out = {} if fv.timesteps is None else {"timesteps": tuple(fv.timesteps)}
-  return out if fv.error is None else dict(out, error=fv.error)
+def argv() -> list[str] | None:
+  """The command line `parse` is reading (None outside it): a config flag defined then reads its overrides there."""
+  return _ARGV.get()
 
 
 def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None, prog: str,
@@ -62,6 +58,7 @@ def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None
   """
   argv = args(argv)
   fv = flags.FlagValues()
+  token = _ARGV.set([prog] + argv)
   try:
     define(fv)  # a config flag reads its --config.* overrides here
     if any(a in ("-h", "--help", "--helpshort", "--helpfull") for a in argv):
@@ -73,6 +70,8 @@ def parse(define: Callable[[flags.FlagValues], None], argv: Sequence[str] | None
   except flags.Error as e:
     missing = re.match(r"flag --(\w+)=None: Flag --\w+ must have a value other than None", str(e))
     usage_error(prog, f"--{missing.group(1)} is required" if missing else str(e))
+  finally:
+    _ARGV.reset(token)
   if len(rest) > 1:
     usage_error(prog, f"unexpected arguments {rest[1:]} (flags are --name=value)")
   return fv

@@ -5,9 +5,14 @@ and the allowed range, instead of a crash minutes later with a misleading messag
 
 from __future__ import annotations
 
-import ml_collections
+import functools
+import re
 
-from anofjax import diffusion, methods, scoring, sim, values
+import ml_collections
+from absl import flags
+from ml_collections import config_dict, config_flags
+
+from anofjax import cli, diffusion, methods, scoring, sim, values
 from anofjax.data import scaling
 
 
@@ -63,7 +68,7 @@ def _model_sequences(config) -> None:
     return
   if method not in methods.MODULES:
     raise ConfigError(f"config.model.method = {method!r}: must be one of {sorted(methods.MODULES)}")
-  defaults = methods.module(method).DEFAULTS
+  defaults = methods.get(method).defaults
   for leaf in sorted(k for k, d in defaults.items() if isinstance(d, (tuple, list))):
     v = _get(config, f"model.{leaf}")
     if v is None:
@@ -143,4 +148,46 @@ def validate(config: ml_collections.ConfigDict) -> None:
   diffuse = _get(config, "model.diffuse")
   if diffuse is not None and _get(config, "model.method") == "anofdiff" and diffuse not in diffusion.DIFFUSE:
     raise ConfigError(f"config.model.diffuse = {diffuse!r}: must be one of {diffusion.DIFFUSE} ('force': "
-                      "AnoF-Diff; 'joint': the paper's ablation, :ablation; 'all': :ablation_nocond)")
+                      "AnoF-Diff; 'force_state_cond': the paper's ablation, :ablation; 'force_state': "
+                      ":ablation_nocond)")
+
+
+def _score_types() -> dict:
+  """config.eval's score settings (AnoF-Diff's Method's score_defaults) and the type of each."""
+  return {k: type(v) for k, v in methods.get("anofdiff").score_defaults.items()}
+
+
+def define_score_settings(fv: flags.FlagValues) -> None:
+  """--config.eval.KEY=VALUE for AnoF-Diff's score settings (its Method's score_defaults), spelled as for
+  evaluate.py, on a workdir entry point (which has no config of its own).
+
+  The overrides are read from the command line `parse` is reading (outside it: sys.argv).
+  """
+  fields = {k: config_dict.placeholder(t) for k, t in _score_types().items()}  # None: the method's default
+  others = ", ".join(k for k in _score_types() if k not in ("timesteps", "error"))
+  config_flags.DEFINE_config_dict(
+      "config", ml_collections.ConfigDict({"eval": fields}),
+      "AnoF-Diff's score settings as evaluate.py spells them (default: the method's): "
+      f"--config.eval.timesteps='(1,10,20)' (the K noise levels), --config.eval.error=norm|squared, and "
+      f"--config.eval.KEY=VALUE for KEY in {others}; the paper's score: "
+      "--config.eval.timesteps='(1,10,20,30,40,50,60,70,80,90)' --config.eval.error=norm",
+      flag_values=fv, sys_argv=cli.argv())
+  for key in _score_types():
+    if f"config.eval.{key}" in fv:  # config_flags defined it: the override was given
+      flags.register_validator(f"config.eval.{key}", functools.partial(_check_setting, key), flag_values=fv)
+
+
+def _check_setting(key: str, value) -> bool:
+  """evaluate.py's check of config.eval.KEY (`validate`), as a flag validator."""
+  try:
+    if key == "iterative_start":  # validate() bounds it by diffusion.num_steps, the checkpoint's here
+      values.number(f"config.eval.{key}", value, lo=1, integer=True)
+    validate(ml_collections.ConfigDict({"eval": {key: value}}))
+  except ValueError as e:  # absl prefixes "flag --config.eval.KEY=VALUE: " to the rest
+    raise flags.ValidationError(re.sub(rf"^config\.eval\.{key} = [^:]*: ", "", str(e))) from None
+  return True
+
+
+def score_settings(fv: flags.FlagValues) -> dict:
+  """The score settings given on the command line, for the workdir's load: e.g. {"timesteps": (1, 10, 20)}."""
+  return {k: v for k, v in fv.config.eval.items() if v is not None}

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 from anofjax import schedule as schedule_lib
 from anofjax import unet as unet_lib
 
-# "all" keeps its meaning so that checkpoints naming it restore unchanged; the paper's ablation is "joint".
-DIFFUSE = ("force", "joint", "all")
+# Named for the channels noised and denoised (checkpoints of the older names "joint" and "all" are read
+# through anofjax/migrate.py).
+DIFFUSE = ("force", "force_state_cond", "force_state")
 PREDICTIONS = ("eps", "v")
 
 
@@ -27,9 +28,9 @@ class Spec:
   diffuse: which channels are noised and denoised, [N, L, diffused_dim], and which condition the U-Net.
     "force": AnoF-Diff, p(f | x, c): force [Df] diffused; state [L, Ds] as context, cond [Dc] as
       global conditioning.
-    "joint": the paper's ablation, p(f, x, c): force, state and cond tiled over the L steps diffused
+    "force_state_cond": the paper's ablation, p(f, x, c): force, state and cond tiled over the L steps diffused
       together [Df + Ds + Dc]; no context, no global conditioning.
-    "all": the ablation without c, p(f, x): force and state diffused [Df + Ds]; cond is dropped.
+    "force_state": the ablation without c, p(f, x): force and state diffused [Df + Ds]; cond is dropped.
   Every scorer takes its error over all diffused channels.
   prediction: what the network outputs. "eps": the noise (the paper, Ho et al. 2020). "v": the velocity
     v = sqrt(ab) eps - sqrt(1 - ab) x0 (Salimans & Ho, 2022), trained on ||v - v_hat||^2: the eps-loss
@@ -59,7 +60,8 @@ class Spec:
 
   @property
   def diffused_dim(self) -> int:
-    extra = {"force": 0, "joint": self.state_dim + self.cond_dim, "all": self.state_dim}[self.diffuse]
+    extra = {"force": 0, "force_state_cond": self.state_dim + self.cond_dim,
+             "force_state": self.state_dim}[self.diffuse]
     return self.force_dim + extra
 
   @property
@@ -99,7 +101,7 @@ def init_params(spec: Spec, key: jax.Array) -> dict:
 def roles(spec: Spec, batch: dict):
   """Scaled windows -> (x0 [N, L, Dx] diffused, context [N, L, Dctx], global cond [N, Dg]).
 
-  Dx = spec.diffused_dim, channels in the order force, state, cond ("joint": cond [N, Dc] repeated
+  Dx = spec.diffused_dim, channels in the order force, state, cond ("force_state_cond": cond [N, Dc] repeated
   over the L steps, so the network denoises it like any channel).
   """
   f, s, c = batch["force"], batch["state"], batch["cond"]
@@ -107,7 +109,7 @@ def roles(spec: Spec, batch: dict):
   if spec.diffuse == "force":
     return f, s, c
   parts = [f, s]
-  if spec.diffuse == "joint":
+  if spec.diffuse == "force_state_cond":
     parts.append(jnp.broadcast_to(c[:, None, :], (n, length, c.shape[-1])).astype(f.dtype))
   return jnp.concatenate(parts, axis=-1), jnp.zeros((n, length, 0), f.dtype), jnp.zeros((n, 0), f.dtype)
 

@@ -9,7 +9,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import methods, metrics, range_metrics, sources
+from anofjax import methods, metrics, migrate, range_metrics, sources
 from anofjax import workdir as workdir_lib
 
 
@@ -43,23 +43,19 @@ ROW_KEYS = ("seed", "k_std", "f1_quantile", "default_only")
 
 def score_keys(config: dict) -> set:
   """The score settings of a config.json's method that change its scores (AnoF-Diff's timesteps, ...)."""
-  module = methods.module(config["model"]["method"])
-  return set(getattr(module, "SCORE_DEFAULTS", {})) - set(getattr(module, "SCORE_INVARIANT", ()))
+  m = methods.get(config["model"]["method"])
+  return set(m.score_defaults) - set(m.score_invariant)
 
 
 def row_settings(config: dict) -> dict:
-  """The config.eval settings (a config.json as a dict) that the eval rows of its method depend on:
-  the metrics' and the noise's, the method's score settings (AnoF-Diff's K timesteps, ...) less those
-  that only split the work, and the window subsets of its chain scorers. Two configs with the same
-  settings give the same eval.json from one fitted detector."""
-  module = methods.module(config["model"]["method"])
-  chains = getattr(module, "CHAINS", {})
+  """The config.eval settings (a config.json as a dict, read through anofjax/migrate.py) that the eval
+  rows of its method depend on: the metrics' and the noise's, the method's score settings (AnoF-Diff's K
+  timesteps, ...) less those that only split the work, and the window subsets of its chain scorers. Two
+  configs with the same settings give the same eval.json from one fitted detector."""
+  chains = methods.get(config["model"]["method"]).chains
   keys = set(ROW_KEYS) | set(chains.values()) | {"iterative"} & set(chains)
-  score = score_keys(config)
-  # A score setting an older run did not record had the value of that time (LEGACY_SCORE, else today's).
-  legacy = dict(getattr(module, "SCORE_DEFAULTS", {}), **getattr(module, "LEGACY_SCORE", {}))
-  e = dict({k: legacy[k] for k in score}, **config["eval"])
-  return {k: list(e[k]) if isinstance(e[k], tuple) else e[k] for k in sorted(keys | score) if k in e}
+  e = migrate.config(config)["eval"]
+  return {k: list(e[k]) if isinstance(e[k], tuple) else e[k] for k in sorted(keys | score_keys(config)) if k in e}
 
 
 def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress: bool = True,

@@ -16,8 +16,8 @@ files of the older formats (v1: no checksum; v2: a checksum of scorer.stablehlo 
 `allow_unverified=True`. A scorer that calls numpy on the host (a fitted baseline: iForest, the PyOD
 peers) cannot be serialised by jax.export and is refused before any file is written.
 
-python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams=1] [--timesteps=1,10,20]
-                         [--error=norm]
+python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams=1]
+    [--config.eval.timesteps='(1,10,20)'] [--config.eval.error=norm]
 exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
 """
 
@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import flags
 
-from anofjax import cli, values
+from anofjax import cli, config_validation, values
 
 
 FORMAT = "anofjax-scorer-v3"
@@ -159,27 +159,28 @@ def load(path: str, allow_unverified: bool = False):
   return call, meta
 
 
-def export_workdir(workdir: str, path: str, streams: int = 1, **score) -> dict:
+def export_workdir(workdir: str, path: str, streams: int = 1, **score_settings) -> dict:
   """Export the workdir's default scorer for batches of `streams` windows, with its calibrated
   threshold (workdir/online.json), rule, score settings (K timesteps, ...) and scaling constants in the
-  metadata. score: settings for `inference.load` (e.g. timesteps=(1, 10, 20)); default the method's."""
-  from anofjax import inference, online_eval
+  metadata. score_settings: for `detector.load` (e.g. timesteps=(1, 10, 20)); default the method's."""
+  from anofjax import detector, online_eval
   from anofjax.data import scaling
 
   _check_streams(streams)
-  fitted = inference.fitted_file(workdir)
+  fitted = detector.fitted_file(workdir)
   if fitted is not None:  # before the calibration is asked for: calibrating it would not make it exportable
-    raise _host_callback_error(workdir, inference.read_fitted(fitted)["method"])
+    raise _host_callback_error(workdir, detector.read_fitted(fitted)["method"])
   calib = online_eval.load_threshold(workdir)
-  s = inference.load(workdir, **score)
-  if s.threshold is None:
+  d = detector.load(workdir, **score_settings)
+  if d.threshold is None:
     raise ValueError(f"{workdir}: online.json's threshold was calibrated with score settings "
-                     f"{inference.calibration_score(calib, s.meta)}, not {s.score}; calibrate with these "
-                     "settings first (python -m anofjax.online_eval --timesteps ...) or export with the calibrated ones")
+                     f"{d.calibration['score']}, not {d.score_settings}; calibrate with these settings "
+                     "first (python -m anofjax.online_eval --config.eval.timesteps=...) or export with the calibrated "
+                     "ones")
   meta = dict(threshold=calib["threshold"], rule=calib["rule"], calibration_runs=calib["calibration_runs"],
-              scorer=s.name, timesteps=list(s.score.get("timesteps", [])), score=s.score,
-              method=s.meta["recipe"]["method"], step=s.step, scaler=scaling.to_json(s.params["scaler"]))
-  export_scorer(s.fn, s.params, streams, s.length, s.dims, path, meta)
+              scorer=d.scorer, timesteps=list(d.score_settings.get("timesteps", [])), score=d.score_settings,
+              method=d.recipe["method"], step=d.step, scaler=scaling.to_json(d.params["scaler"]))
+  export_scorer(d.fn, d.params, streams, d.length, d.dims, path, meta)
   return meta
 
 
@@ -189,12 +190,12 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_string("out", None, "the file to write, e.g. socket.anofjax", required=True, flag_values=fv)
   flags.DEFINE_integer("streams", 1, "windows per call (robots scored together)", lower_bound=1,
                        flag_values=fv)
-  cli.define_score_settings(fv)
+  config_validation.define_score_settings(fv)
 
 
 def main(argv=None) -> None:
   fv = cli.parse(_define, argv, "python -m anofjax.export", __doc__)
-  meta = export_workdir(fv.workdir, fv.out, fv.streams, **cli.score_settings(fv))
+  meta = export_workdir(fv.workdir, fv.out, fv.streams, **config_validation.score_settings(fv))
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 
 

@@ -3,9 +3,10 @@ alarm when the score exceeds the calibrated threshold tau.
 
 The buffer is a pytree of fixed shape [S, L, D] for S streams (robots), so memory is constant over
 arbitrarily long streams and the jitted step never recompiles. Host-side checks and policy live in
-`StreamingDetector`: sample and timestamp shapes, timestamps that must increase, bad (NaN/inf) samples,
+`StreamingScorer`: sample and timestamp shapes, timestamps that must increase, bad (NaN/inf) samples,
 gaps in the timestamps and each stream's health (a sensor that stays bad is an alarm); the jitted core
-is pure. `calibrate` refuses non-finite scores: a NaN threshold would never alarm.
+is pure. Thresholds and alarm rules are fitted in anofjax.alarms (`fit_threshold`, `fit_rule`);
+`episode_metrics` and `summarize` give the online outcome of the alarms.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from anofjax import alarms, values
+from anofjax import alarms, metrics, values
 
 POLICIES = ("raise", "skip", "hold")
 
@@ -109,7 +110,7 @@ def init_alarm_state(rule: alarms.Rule, n_streams: int, rolling_k: int | None = 
   return out
 
 
-class StreamingDetector:
+class StreamingScorer:
   """Feed one sample per stream at the sensor rate; get score, threshold, alarm and health per stream.
 
   Samples must be force [S, Df], state [S, Ds], cond [S, Dc] (a single stream may drop the stream axis)
@@ -141,11 +142,12 @@ class StreamingDetector:
       raise ValueError(f"max_bad must be >= 0 (bad samples in a row bridged before the stream alarms), "
                        f"got {max_bad}")
     if (threshold is None) == (rule is None):
-      raise ValueError("give the detector a threshold (alarm when score > threshold) or an alarm rule "
+      raise ValueError("give the streaming scorer a threshold (alarm when score > threshold) or an alarm rule "
                        f"(anofjax.alarms.Rule), not {'both' if rule is not None else 'neither'}")
     if threshold is not None:
       threshold = values.number("threshold", threshold,
-                                fix="calibrate it on normal runs (online.calibrate, python -m anofjax.online_eval)")
+                                fix="calibrate it on normal runs (alarms.fit_threshold, python -m "
+                                    "anofjax.online_eval)")
     if max_gap_s is not None:
       max_gap_s = values.number("max_gap_s", max_gap_s, lo=0, lo_open=True,
                                 fix="the largest gap in s between samples of one window, or None")
@@ -224,7 +226,7 @@ class StreamingDetector:
     if not good.all() and self.policy == "raise":
       raise ValueError(f"stream(s) {np.flatnonzero(~good).tolist()}: NaN/inf in the sample; "
                        "policy bad_sample='raise'")
-    # Every check has passed: only now does the detector's state change.
+    # Every check has passed: only now does the state change.
     if gap.any():
       self._empty(np.flatnonzero(gap))
     if t is not None:
@@ -253,51 +255,6 @@ class StreamingDetector:
                 health=health, bad_run=self._bad_run.copy())
 
 
-def calibrate(scores_per_run, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
-              not_ready: int = 0) -> float:
-  """Threshold from the scores of normal calibration runs (a list of [T_i] arrays, or one array).
-
-  "max": the paper's online rule, the largest score over the runs; "mean_std": mean + k_std * std (the
-  paper's offline F1_c rule); "quantile": the (1 - false_alarm_rate) quantile, i.e. that target rate of
-  false alarms per scored window on normal data.
-  not_ready: leading entries of each run that are not scores (the first L-1 steps of an episode, before
-    its first full window) and are dropped. Any other NaN/inf score is a ValueError: it comes from bad
-    data, and a NaN threshold would never alarm.
-  """
-  not_ready = values.number("not_ready", not_ready, lo=0, integer=True,
-                            fix="the steps before the first full window, L - 1")
-  if rule not in ("max", "mean_std", "quantile"):
-    raise ValueError(f"unknown calibration rule {rule!r}; use 'max', 'mean_std' or 'quantile'")
-  if rule == "mean_std":
-    values.number("k_std", k_std, lo=0,
-                  fix="tau = mean + k_std * std of the normal scores; below the mean it alarms on normal data")
-  if rule == "quantile":
-    values.number("false_alarm_rate", false_alarm_rate, lo=0, hi=1, lo_open=True, hi_open=True,
-                  fix="the share of normal windows above tau, e.g. 0.01")
-  many = isinstance(scores_per_run, (list, tuple))
-  runs = [np.ravel(r)[not_ready:] for r in (scores_per_run if many else [scores_per_run])]
-  s = np.concatenate(runs) if runs else np.zeros(0)
-  if s.size == 0:
-    raise ValueError("no calibration scores")
-  n_bad = int((~np.isfinite(s)).sum())
-  if n_bad:
-    where = []
-    for i, r in enumerate(runs):
-      pos = np.flatnonzero(~np.isfinite(r)) + not_ready
-      if len(pos):
-        shown = pos[:8].tolist() + (["..."] if len(pos) > 8 else [])
-        where.append((f"run {i} at " if many else "at ") + f"position(s) [{', '.join(map(str, shown))}]")
-    raise ValueError(f"{n_bad} of {s.size} calibration scores are not finite: {'; '.join(where)}. Likely "
-                     "NaN/inf samples in those calibration runs (a bad sensor or recording) or in the "
-                     "checkpoint, or scores of windows that were not full yet (drop them: not_ready=L-1); "
-                     "a NaN threshold would never alarm")
-  if rule == "max":
-    return float(s.max())
-  if rule == "mean_std":
-    return float(s.mean() + k_std * s.std())
-  return float(np.quantile(s, 1.0 - false_alarm_rate))
-
-
 def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dict:
   """One episode's online outcome from per-step alarms [T] and labels [T].
 
@@ -319,19 +276,32 @@ def episode_metrics(alarm: np.ndarray, label: np.ndarray, rate_hz: float) -> dic
 
 
 def summarize(per_episode: list[dict]) -> dict:
-  """Detection rate and delays over anomalous episodes, stops before the onset, false alarms per
-  normal episode and per hour of normal operation."""
+  """The online outcome of episodes from their `episode_metrics`: the one summary of online evaluation.
+
+  Anomalous episodes: `detected` (an alarm at or after the onset) of `anomalous`, the median and p90
+  delay, and `stopped_before_onset` (the first alarm came earlier: a still-normal run stopped). Normal
+  episodes (`normal_runs`, `hours_normal` of them): `false_alarms`, alarm onsets (a monitor that keeps
+  watching), per normal run and per hour; `false_stops`, runs with an alarm (a robot that stops at its
+  first alarm, Algorithm 1, stops each at most once: the rate alarms.fit_rule targets), their share, per
+  hour and its one-sided 95 % Poisson upper bound (a target rate is met only where the bound is under
+  it). A figure with nothing to count is None.
+  """
   anom = [e for e in per_episode if e["anomalous"]]
   norm = [e for e in per_episode if not e["anomalous"]]
   delays = [e["delay_s"] for e in anom if e["detected"]]
   hours = sum(e["duration_s"] for e in norm) / 3600.0
   fa = sum(e["false_alarms"] for e in norm)
+  stops = int(sum(e["false_alarms"] > 0 for e in norm))
   return dict(
+      anomalous=len(anom), detected=int(sum(e["detected"] for e in anom)),
       detected_fraction=float(np.mean([e["detected"] for e in anom])) if anom else None,
-      delay_median_s=float(np.median(delays)) if delays else None,
+      median_delay_s=float(np.median(delays)) if delays else None,
       delay_p90_s=float(np.percentile(delays, 90)) if delays else None,
-      early_stop_fraction=float(np.mean([e["early"] for e in anom])) if anom else None,
-      false_alarms_per_normal_episode=fa / len(norm) if norm else None,
-      normal_episodes_with_alarm=float(np.mean([e["false_alarms"] > 0 for e in norm])) if norm else None,
-      false_alarms_per_hour=fa / hours if hours else None,
-      n_anomalous=len(anom), n_normal=len(norm))
+      stopped_before_onset=int(sum(e["early"] for e in anom)),
+      stopped_before_onset_fraction=float(np.mean([e["early"] for e in anom])) if anom else None,
+      normal_runs=len(norm), hours_normal=hours, false_alarms=int(fa),
+      false_alarms_per_normal_run=fa / len(norm) if norm else None,
+      false_alarms_per_h=fa / hours if hours else None,
+      false_stops=stops, false_stops_fraction=float(np.mean([e["false_alarms"] > 0 for e in norm])) if norm else None,
+      false_stops_per_h=stops / hours if hours else None,
+      false_stops_per_h_upper95=metrics.rate_upper95(stops, hours))

@@ -1,16 +1,17 @@
 """Online evaluation of a trained workdir, the way the robot would run it (paper Algorithm 1).
 
-python -m anofjax.online_eval --workdir runs/socket [--runs=3] [--rule=max] [--false_alarm_rate=0.01] [--timesteps=1,10,20]
-    [--alarm_rules=persistence,cusum,hysteresis --target_per_h=1]
+python -m anofjax.online_eval --workdir runs/socket [--runs=3] [--threshold_fit=max] [--false_alarm_rate=0.01]
+    [--config.eval.timesteps='(1,10,20)'] [--alarm_rules=persistence,cusum,hysteresis --target_per_h=1]
 
-1. Calibrate: stream the first `--runs` normal episodes of the calibration split and set tau by each
-   rule of `online.calibrate` (the paper's online rule is "max" over three normal runs).
-2. Stream every test episode and record, per rule, detection delay, detected fraction, stops before
-   the onset and false alarms per normal episode and per hour.
-3. Write `workdir/online.json`: the threshold of `--rule` with its rule and calibration runs (what
-   `anofjax.export` puts in the deployable file, and `replay` draws), every rule's threshold and metrics.
-4. With `--alarm_rules`: each alarm rule of anofjax.alarms, calibrated on every normal calibration
-   episode for `--target_per_h` false alarms per hour, and its metrics ("alarm_rules"). The test
+1. Calibrate: stream the first `--runs` normal episodes of the calibration split and fit tau by each
+   threshold fit of `alarms.fit_threshold` (the paper's online rule is "max" over three normal runs).
+2. Stream every test episode and record, per threshold fit, the outcome of its threshold rule
+   (`online.summarize`: detections, delays, stops before the onset, false alarms and stops).
+3. Write `workdir/online.json`: the threshold of `--threshold_fit` with its fit ("rule") and calibration
+   runs (what `anofjax.export` puts in the deployable file, and `replay` draws), every fit's threshold
+   and outcome ("rules").
+4. With `--alarm_rules`: each alarm rule of anofjax.alarms, fitted on every normal calibration
+   episode for `--target_per_h` false alarms per hour, and its outcome ("alarm_rules"). The test
    split holds minutes of normal operation: `python -m anofjax.online_long` counts over hours.
 
 Only the first L-1 scores of an episode (no full window yet) are not scores. A NaN/inf score anywhere
@@ -18,7 +19,7 @@ else comes from bad data: in a calibration run it is refused (a NaN threshold wo
 test episode it counts as an alarm (the robot would stop on it).
 
 Streaming one sample at a time and scoring every stride-1 window of the episode give the same scores
-(`episode_scores` is tested against `StreamingDetector`), so the episodes are scored in batches here.
+(`episode_scores` is tested against `online.StreamingScorer`), so the episodes are scored in batches here.
 """
 
 from __future__ import annotations
@@ -33,16 +34,15 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import alarms, cli, inference, metrics, online, values
+from anofjax import alarms, cli, config_validation, detector, online, values
 from anofjax import workdir as workdir_lib
 
-RULES = ("max", "mean_std", "quantile")
-ONLINE_FILE = inference.THRESHOLD_FILE
+ONLINE_FILE = detector.THRESHOLD_FILE
 
 
 def make_episode_scorer(score_fn, rolling: bool = False):
   """scores(params, windows, key, steps[, js]) -> [B]: window b scored alone with fold_in(key, steps[b]),
-  as `StreamingDetector` scores the window that ends at sample steps[b] of a single stream; rolling:
+  as `online.StreamingScorer` scores the window that ends at sample steps[b] of a single stream; rolling:
   score_fn is a rolling-K term function, given the level index js[b]."""
 
   def one(params, window, key, step, *j):
@@ -60,7 +60,7 @@ def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256,
   the streaming buffer. Batches are padded to `batch` so one compiled shape serves every episode.
   rolling_k: scorer is `make_episode_scorer(term_fn, rolling=True)`; the score at step i is the mean
     of the terms of the windows ending at i - K + 1 .. i, the term of step i at level i mod K, as the
-    streaming detector's rolling-K mode scores it (NaN until K windows were full).
+    streaming scorer's rolling-K mode scores it (NaN until K windows were full).
   """
   n_steps = len(ep["force"])
   if n_steps < length:
@@ -86,71 +86,37 @@ def episode_scores(scorer, params, ep: dict, length: int, key, batch: int = 256,
 
 
 def thresholds(cal_scores: list[np.ndarray], length: int, k_std: float, false_alarm_rate: float) -> dict:
-  """{rule: tau} from the calibration episodes' scores [T_i] (`episode_scores`, window length L): the
-  first L-1 entries are dropped, any other non-finite score is a ValueError (see `online.calibrate`)."""
-  return {r: online.calibrate(list(cal_scores), r, k_std=k_std, false_alarm_rate=false_alarm_rate,
-                              not_ready=length - 1) for r in RULES}
+  """{threshold fit: tau} from the calibration episodes' scores [T_i] (`episode_scores`, window length L):
+  the first L-1 entries are dropped, any other non-finite score is a ValueError (`alarms.fit_threshold`)."""
+  return {f: alarms.fit_threshold(list(cal_scores), f, k_std=k_std, false_alarm_rate=false_alarm_rate,
+                                  not_ready=length - 1).level for f in alarms.THRESHOLD_FITS}
 
 
-def threshold_alarms(scores: np.ndarray, tau: float, length: int) -> np.ndarray:
-  """[T] alarm of an episode's scores [T]: score > tau, or not finite (bad data stops the robot too);
-  the first L-1 steps, before the first full window, never alarm."""
-  scores = np.asarray(scores)
-  out = ~(scores <= tau)
-  out[:length - 1] = False
-  return out
+def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None, magnitudes=None,
+             not_ready: int | None = None) -> dict:
+  """The online outcome (`online.summarize`) of one rule over episodes' scores [T_i] and labels [T_i].
 
-
-def evaluate_online(test_scores: list[np.ndarray], labels: list[np.ndarray], taus: dict, rate_hz: float,
-                    length: int) -> dict:
-  """{rule: summary} of the test episodes' alarms (`threshold_alarms`: score > tau or non-finite, after the first
-  L-1 steps) under each rule's threshold."""
-  out = {}
-  for rule, tau in taus.items():
-    per = [online.episode_metrics(threshold_alarms(s, tau, length), y, rate_hz) for s, y in zip(test_scores, labels)]
-    out[rule] = dict(threshold=tau, **online.summarize(per))
-  return out
-
-
-def outcomes(rule: alarms.Rule, scores: list, labels: list, rate_hz: float, kinds=None, magnitudes=None) -> dict:
-  """The online outcome of one rule over episodes' scores [T_i] and labels [T_i] (NaN: not ready).
-
-  false_alarms: alarm onsets in normal episodes (a monitor that keeps watching), per hour of them;
-  false_stops: normal episodes with an alarm (a robot that stops at its first alarm, Algorithm 1,
-  stops each at most once: the rate alarms.calibrate targets), per hour and its one-sided 95 % Poisson
-  upper bound (a target rate is met only where the bound is under it); detected: an alarm at or after the
-  onset; stopped_before_onset: the first alarm came before it (a still-normal run stopped).
+  not_ready: see `alarms.ready_steps` (None: NaN before an episode's first score is not ready).
   kinds: each episode's kind ([E] str, "normal" for normal ones): adds detected_by_kind
     {kind: [detected, n]} and anomalous_runs, one record per anomalous episode: kind, detected,
     delay_s, early and peak, the largest D from the onset on over the rule's level (below 1: missed
     by that factor); with magnitudes ([E], e.g. a push's force in N), its magnitude too.
   """
-  ran = alarms.run_many(rule, scores)
+  ran = alarms.run_many(rule, scores, not_ready=not_ready)
   per = [online.episode_metrics(a, y, rate_hz) for (a, _), y in zip(ran, labels)]
-  s = online.summarize(per)
-  anom = [e for e in per if e["anomalous"]]
-  norm = [e for e in per if not e["anomalous"]]
-  hours = sum(e["duration_s"] for e in norm) / 3600.0
-  fa = sum(e["false_alarms"] for e in norm)
+  out = online.summarize(per)
+  if kinds is None:
+    return out
   by_kind, records = {}, []
-  if kinds is not None:
-    for i, (e, kd) in enumerate(zip(per, kinds)):
-      if e["anomalous"]:
-        hit = by_kind.setdefault(str(kd), [0, 0])
-        hit[0] += int(e["detected"])
-        hit[1] += 1
-        records.append(dict(kind=str(kd), detected=e["detected"], delay_s=e["delay_s"], early=e["early"],
-                            peak=_peak(ran[i][1], labels[i], rule.level),
-                            **({} if magnitudes is None else {"magnitude": float(magnitudes[i])})))
-  stops = int(sum(e["false_alarms"] > 0 for e in norm))
-  return dict(rule=rule.describe(), hours_normal=hours, false_alarms=int(fa),
-              false_alarms_per_h=fa / hours if hours else None, false_stops=stops,
-              false_stops_per_h=stops / hours if hours else None,
-              false_stops_per_h_upper95=metrics.rate_upper95(stops, hours), normal_runs=len(norm),
-              detected=int(sum(e["detected"] for e in anom)), anomalous=len(anom),
-              median_delay_s=s["delay_median_s"], delay_p90_s=s["delay_p90_s"],
-              stopped_before_onset=int(sum(e["early"] for e in anom)),
-              **({"detected_by_kind": by_kind, "anomalous_runs": records} if kinds is not None else {}))
+  for i, (e, kd) in enumerate(zip(per, kinds)):
+    if e["anomalous"]:
+      hit = by_kind.setdefault(str(kd), [0, 0])
+      hit[0] += int(e["detected"])
+      hit[1] += 1
+      records.append(dict(kind=str(kd), detected=e["detected"], delay_s=e["delay_s"], early=e["early"],
+                          peak=_peak(ran[i][1], labels[i], rule.level),
+                          **({} if magnitudes is None else {"magnitude": float(magnitudes[i])})))
+  return dict(out, detected_by_kind=by_kind, anomalous_runs=records)
 
 
 def _peak(d: np.ndarray, label: np.ndarray, level: float) -> float | None:
@@ -185,7 +151,7 @@ def amoc(rule: alarms.Rule, levels, scores: list, labels: list, rate_hz: float) 
 def check_rule_settings(kinds, target_per_h: float, fit: str, k: int = 3, n: int = 5, ref_quantile: float = 0.95,
                         low_quantile: float = 0.9, kinds_flag: str = "--alarm_rules") -> None:
   """ValueError naming the flag, its value and the fix for an alarm-rule setting that cannot hold, before
-  any scoring (alarms.calibrate checks them too, but only once the scores it calibrates on exist)."""
+  any scoring (alarms.fit_rule checks them too, but only once the scores it fits on exist)."""
   if fit not in alarms.FITS:
     raise ValueError(f"--fit = {fit!r}: must be one of {alarms.FITS}")
   alarms.check_settings(kinds, target_per_h, k, n, ref_quantile, low_quantile, prefix="--", kinds_name=kinds_flag)
@@ -194,17 +160,17 @@ def check_rule_settings(kinds, target_per_h: float, fit: str, k: int = 3, n: int
 def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kinds=alarms.KINDS,
                target_per_h: float = 1.0, fit: str = "gumbel", k: int = 3, n: int = 5, ref_quantile: float = 0.95,
                low_quantile: float = 0.9, sweep: bool = False, episode_kinds=None, episode_magnitudes=None) -> dict:
-  """{kind: params, target_per_h, outcomes (see `outcomes`)[, amoc]}: each alarm rule calibrated on the
-  normal runs' scores `cal_scores` for `target_per_h` false alarms per hour (alarms.calibrate), then run
-  on the episodes' `scores` with their `labels`; sweep: also its AMOC curve; episode_kinds and
-  episode_magnitudes: see `outcomes`."""
+  """{kind: params, target_per_h, fit, rule (its description), outcome (see `outcomes`)[, amoc]}: each
+  alarm rule fitted on the normal runs' scores `cal_scores` for `target_per_h` false alarms per hour
+  (alarms.fit_rule), then run on the episodes' `scores` with their `labels`; sweep: also its AMOC curve;
+  episode_kinds and episode_magnitudes: see `outcomes`."""
   check_rule_settings(kinds, target_per_h, fit, k, n, ref_quantile, low_quantile, kinds_flag="kinds")
   out = {}
   for kind in kinds:
-    rule = alarms.calibrate(kind, cal_scores, rate_hz, target_per_h, fit,
-                            **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
-                            low_quantile=low_quantile)
-    out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit,
+    rule = alarms.fit_rule(kind, cal_scores, rate_hz, target_per_h, fit,
+                           **(dict(k=k, n=n) if kind == "persistence" else {}), ref_quantile=ref_quantile,
+                           low_quantile=low_quantile)
+    out[kind] = dict(params=rule.to_dict(), target_per_h=target_per_h, fit=fit, rule=rule.describe(),
                      **outcomes(rule, scores, labels, rate_hz, episode_kinds, episode_magnitudes))
     if sweep:
       probe = alarms.Rule("threshold", 0.0) if kind == "hysteresis" else rule
@@ -212,19 +178,20 @@ def rate_rules(cal_scores: list, scores: list, labels: list, rate_hz: float, kin
   return out
 
 
-def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+def run(workdir: str, runs: int = 3, threshold_fit: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
         seed: int = 0, batch: int = 256, progress: bool = True, alarm_rules=(), target_per_h: float = 1.0,
-        fit: str = "gumbel", **score) -> dict:
-  """Calibrate tau on `runs` normal calibration episodes, stream the test episodes, write online.json.
-  score: score settings for `inference.load` (default: the method's, e.g. AnoF-Diff's SCORE_DEFAULTS).
-  alarm_rules: kinds of anofjax.alarms (persistence, cusum, hysteresis, threshold), each calibrated on
+        fit: str = "gumbel", **score_settings) -> dict:
+  """Fit tau on `runs` normal calibration episodes, stream the test episodes, write online.json.
+  threshold_fit: of alarms.THRESHOLD_FITS, the fit whose tau online.json carries (its "threshold").
+  score_settings: for `detector.load` (default: the method's, e.g. AnoF-Diff's SCORE_DEFAULTS).
+  alarm_rules: kinds of anofjax.alarms (persistence, cusum, hysteresis, threshold), each fitted on
     every normal calibration episode for `target_per_h` false alarms per hour (`rate_rules`) and run
     on the test episodes; online.json's "alarm_rules" (online_long counts them over hours)."""
   from anofjax import sources  # the edge that reads episodes
 
-  check_settings(runs, rule, k_std, false_alarm_rate, seed, batch, alarm_rules, target_per_h, fit)
+  check_settings(runs, threshold_fit, k_std, false_alarm_rate, seed, batch, alarm_rules, target_per_h, fit)
   workdir_lib.check_writable(workdir)  # online.json goes there: refused before minutes of scoring
-  restored = inference.load(workdir, **score)
+  restored = detector.load(workdir, **score_settings)
   length = restored.length
   scorer = make_episode_scorer(restored.fn)
   eps = sources.load_episodes(ml_collections.ConfigDict(restored.meta["config"]["data"]), progress=progress)
@@ -245,27 +212,29 @@ def run(workdir: str, runs: int = 3, rule: str = "max", k_std: float = 0.5, fals
     labels.append(ep["label"])
   if progress:
     print()
-  result = dict(threshold=taus[rule], rule=rule, calibration_runs=runs, k_std=k_std,
-                false_alarm_rate=false_alarm_rate, scorer=restored.name, score=restored.score, seed=seed,
-                step=restored.step,
-                rate_hz=test.meta["rate_hz"], task=test.meta["task"],
-                rules=evaluate_online(test_scores, labels, taus, test.meta["rate_hz"], length))
+  rate = test.meta["rate_hz"]
+  # online.json's keys stay as the detector and export read them: "rule" is the threshold fit, "rules" every fit's.
+  result = dict(threshold=taus[threshold_fit], rule=threshold_fit, calibration_runs=runs, k_std=k_std,
+                false_alarm_rate=false_alarm_rate, scorer=restored.scorer, score=restored.score_settings, seed=seed,
+                step=restored.step, rate_hz=rate, task=test.meta["task"],
+                rules={f: dict(threshold=tau, **outcomes(alarms.Rule("threshold", tau), test_scores, labels, rate,
+                                                         not_ready=length - 1))
+                       for f, tau in taus.items()})
   if alarm_rules:
     result["alarm_rules"] = rate_rules(cal, test_scores, labels, float(test.meta["rate_hz"]), tuple(alarm_rules),
                                        target_per_h, fit, episode_kinds=test.episode_kind)
-  path = os.path.join(workdir, inference.THRESHOLD_FILE)
-  with workdir_lib.writing(path), open(path, "w") as f:
-    json.dump(result, f, indent=1)
+  with workdir_lib.writing(os.path.join(workdir, detector.THRESHOLD_FILE)):
+    restored.calibrated(result["threshold"], result).save(workdir)
   return result
 
 
-def check_settings(runs: int = 3, rule: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
+def check_settings(runs: int = 3, threshold_fit: str = "max", k_std: float = 0.5, false_alarm_rate: float = 0.01,
                    seed: int = 0, batch: int = 256, alarm_rules=(), target_per_h: float = 1.0,
                    fit: str = "gumbel") -> None:
   """ValueError naming the flag, its value and the fix for any of `run`'s settings out of range; `run` and
   the command line call it before anything is loaded or scored."""
-  if rule not in RULES:
-    raise ValueError(f"unknown rule {rule!r}; use one of {RULES}")
+  if threshold_fit not in alarms.THRESHOLD_FITS:
+    raise ValueError(f"--threshold_fit = {threshold_fit!r}: unknown threshold fit; use one of {alarms.THRESHOLD_FITS}")
   if isinstance(runs, bool) or int(runs) != runs or runs < 1:
     raise ValueError(f"--runs must be >= 1, got {runs}: tau is calibrated on that many normal runs")
   if isinstance(batch, bool) or int(batch) != batch or batch < 1:
@@ -273,14 +242,14 @@ def check_settings(runs: int = 3, rule: str = "max", k_std: float = 0.5, false_a
   values.number("--k_std", k_std, lo=0, fix="mean_std's tau is the normal scores' mean + k_std std: below 0 it "
                 "sits under most normal scores and alarms on normal operation; pass e.g. --k_std=0.5")
   values.number("--false_alarm_rate", false_alarm_rate, lo=0, hi=1, lo_open=True, hi_open=True,
-                fix="the quantile rule's share of normal windows above tau, e.g. --false_alarm_rate=0.01")
+                fix="the quantile fit's share of normal windows above tau, e.g. --false_alarm_rate=0.01")
   values.number("--seed", seed, integer=True, fix="the streaming noise key, e.g. --seed=0")
   check_rule_settings(alarm_rules, target_per_h, fit)
 
 
 def load_threshold(workdir: str) -> dict:
-  """The calibrated threshold a workdir carries: {"threshold", "rule", "calibration_runs", ...}."""
-  calib = inference.read_calibration(workdir)
+  """The calibrated threshold a workdir carries: {"threshold", "rule" (its threshold fit), "calibration_runs", ...}."""
+  calib = detector.read_calibration(workdir)
   if calib is None:
     raise FileNotFoundError(f"{os.path.join(workdir, ONLINE_FILE)} not found: calibrate first with python -m "
                             f"anofjax.online_eval --workdir {workdir}")
@@ -290,25 +259,27 @@ def load_threshold(workdir: str) -> dict:
 def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_string("workdir", None, "trained workdir", required=True, flag_values=fv)
   flags.DEFINE_integer("runs", 3, "normal calibration runs streamed to set tau", lower_bound=1, flag_values=fv)
-  flags.DEFINE_enum("rule", "max", RULES, "the rule whose threshold is saved", flag_values=fv)
-  flags.DEFINE_float("k_std", 0.5, "k of the mean_std rule (mean + k std)", flag_values=fv)
-  flags.DEFINE_float("false_alarm_rate", 0.01, "per window, for the quantile rule", flag_values=fv)
+  flags.DEFINE_enum("threshold_fit", "max", alarms.THRESHOLD_FITS, "the threshold fit whose tau is saved",
+                    flag_values=fv)
+  flags.DEFINE_float("k_std", 0.5, "k of the mean_std fit (mean + k std)", flag_values=fv)
+  flags.DEFINE_float("false_alarm_rate", 0.01, "per window, for the quantile fit", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
   flags.DEFINE_list("alarm_rules", [], f"also these alarm rules, of {alarms.KINDS}, calibrated for --target_per_h",
                     flag_values=fv)
   flags.DEFINE_float("target_per_h", 1.0, "false alarms per hour the --alarm_rules are calibrated for", flag_values=fv)
-  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the --alarm_rules' levels come from per-run maxima",
+  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the --alarm_rules' levels are fitted to per-run maxima",
                     flag_values=fv)
-  cli.define_score_settings(fv)
+  config_validation.define_score_settings(fv)
 
 
 def main(argv=None) -> None:
   prog = "python -m anofjax.online_eval"
   fv = cli.parse(_define, argv, prog, __doc__)
-  kw = dict(runs=fv.runs, rule=fv.rule, k_std=fv.k_std, false_alarm_rate=fv.false_alarm_rate, seed=fv.seed,
+  kw = dict(runs=fv.runs, threshold_fit=fv.threshold_fit, k_std=fv.k_std, false_alarm_rate=fv.false_alarm_rate,
+            seed=fv.seed,
             alarm_rules=tuple(fv.alarm_rules), target_per_h=fv.target_per_h, fit=fv.fit)
   cli.check(prog, lambda: check_settings(**kw))
-  r = run(fv.workdir, **kw, **cli.score_settings(fv))
+  r = run(fv.workdir, **kw, **config_validation.score_settings(fv))
   print(json.dumps({k: v for k, v in r.items()}, indent=1))
 
 

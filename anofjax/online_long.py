@@ -2,21 +2,21 @@
 long normal stream, and the AMOC curve of each rule.
 
 python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=1] [--rolling]
-    [--rules=threshold,persistence,cusum,hysteresis] [--fit=gumbel] [--calibration_minutes=10]
+    [--alarm_rules=threshold,persistence,cusum,hysteresis] [--fit=gumbel] [--calibration_minutes=10]
 
 1. Calibrate: every normal episode of the calibration split and a separate calibration stream of
-   `--calibration_minutes` of normal operation; each rule's level from the per-run maxima of its
-   statistic for `--target_per_h` false alarms per hour (anofjax.alarms.calibrate).
+   `--calibration_minutes` of normal operation; each alarm rule's level fitted to the per-run maxima of
+   its statistic for `--target_per_h` false alarms per hour (anofjax.alarms.fit_rule).
 2. Count: stream `--hours` of back-to-back normal episodes (anofjax.sim.dataset.load_stream, seeds of
    their own) and the test split's anomalous episodes; false alarms are alarm onsets in the normal
    stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
 3. AMOC: each rule's level swept over a grid; false stops per hour against the median delay and
    the detected share.
-4. Write workdir/online_long-{full,rolling}-FIT.json (score settings given with --timesteps/--error
-   and other --calibration_minutes add a suffix: -t1_10_20-norm-cal60min); the scores are kept in
+4. Write workdir/online_long-{full,rolling}-FIT.json (score settings given with --config.eval.timesteps/
+   --config.eval.error and other --calibration_minutes add a suffix: -t1_10_20-norm-cal60min); the scores are kept in
    workdir/online_scores/ (resumable: a killed run scores only the episodes it had not scored).
 
-Scores are those of the streaming detector, in batches (online_eval.episode_scores, tested equal):
+Scores are those of the streaming scorer, in batches (online_eval.episode_scores, tested equal):
 the full K-level score per sample, or with --rolling the rolling-K score (one level per sample).
 """
 
@@ -33,7 +33,7 @@ import numpy as np
 from absl import flags
 from sklearn import metrics
 
-from anofjax import alarms, cli, inference, online_eval, values
+from anofjax import alarms, cli, config_validation, detector, online_eval, values
 from anofjax import workdir as workdir_lib
 
 RESULT_FILE = "online_long-{mode}-{fit}{tag}.json"  # mode: "full"/"rolling"; fit: alarms.FITS; tag: run_tag
@@ -87,7 +87,7 @@ def cached_scores(path: str, episodes, score_of, progress: bool = True, every: i
 def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
         rolling: bool = False, calibration_minutes: float = CALIBRATION_MINUTES, k: int = 3, n: int = 5,
         ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
-        progress: bool = True, stream_block: int | None = None, **score) -> dict:
+        progress: bool = True, stream_block: int | None = None, **score_settings) -> dict:
   """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE-FIT.json's content.
   stream_block: episodes per simulated block of the streams (default sim.dataset.STREAM_BLOCK)."""
   from anofjax import sources  # the edge that reads episodes
@@ -96,12 +96,12 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   check_settings(hours, target_per_h, kinds, fit, calibration_minutes, k, n, ref_quantile, low_quantile, seed, batch,
                  stream_block)
   workdir_lib.check_writable(workdir)  # the scores and the result go there: refused before hours of simulation
-  restored = inference.load(workdir, **score)
+  restored = detector.load(workdir, **score_settings)
   dc = ml_collections.ConfigDict(restored.meta["config"]["data"])
   if dc.source != "sim":
     raise ValueError(f"{workdir}: data.source={dc.source!r}; long normal streams are simulated (data.source='sim')")
   if rolling and restored.rolling_fn is None:
-    raise ValueError(f"{workdir}: method {restored.model_name!r} has no rolling-K score (its score is not a mean "
+    raise ValueError(f"{workdir}: method {restored.name!r} has no rolling-K score (its score is not a mean "
                      "over noise levels); run without --rolling")
   length = restored.length
   fn = restored.rolling_fn if rolling else restored.fn
@@ -109,15 +109,15 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   key = jax.random.PRNGKey(seed)
   score_of = lambda ep: online_eval.episode_scores(scorer, restored.params, ep, length, key, batch,
                                                     restored.rolling_k if rolling else None)
-  settings = dict(scorer=restored.name, score=restored.score, rolling=rolling, seed=seed, step=restored.step)
+  settings = dict(scorer=restored.scorer, score=restored.score_settings, rolling=rolling, seed=seed, step=restored.step)
   tag = hashlib.sha1(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:10]
   folder = os.path.join(workdir, SCORES_DIR)
   os.makedirs(folder, exist_ok=True)
   cached = lambda name, eps: cached_scores(os.path.join(folder, f"{name}-{tag}.npz"), eps, score_of, progress)
 
   eps = sources.load_episodes(dc, progress=progress)
-  common = dict(seed=dc.seed, workers=dc.workers or None, progress=progress, version=sources.sim_version(dc),
-                noise=float(dc.get("sim_noise", 1.0)), block=stream_block or sim_dataset.STREAM_BLOCK)
+  common = dict(seed=dc.seed, workers=dc.workers or None, progress=progress, version=int(dc.sim_version),
+                noise=float(dc.sim_noise), block=stream_block or sim_dataset.STREAM_BLOCK)
   cal_eps = eps["calibration"].select(np.flatnonzero(eps["calibration"].episode_kind == "normal"))
   cal = cached("calibration", cal_eps)
   if calibration_minutes > 0:
@@ -131,11 +131,11 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
            [np.zeros(int(e - s), bool) for s, e in zip(stream.episode_starts, stream.episode_ends)]
   rate = float(test.meta["rate_hz"])
 
-  hp = restored.meta.get("recipe", {}).get("hp", {})
-  network = (dict(down_dims=hp["down_dims"], res_blocks=hp.get("res_blocks", 2), prediction=hp.get("prediction", "eps"))
-             if "down_dims" in hp else None)
-  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.model_name, network=network,
-                state_scaling=dc.get("state_scaling", "minmax"), target_per_h=target_per_h, fit=fit, rate_hz=rate,
+  hp = restored.recipe["hp"]
+  network = (dict(down_dims=hp["down_dims"], res_blocks=hp["res_blocks"], prediction=hp["prediction"])
+             if restored.recipe["method"] == "anofdiff" else None)
+  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.name, network=network,
+                state_scaling=dc.state_scaling, target_per_h=target_per_h, fit=fit, rate_hz=rate,
                 calibration_minutes=calibration_minutes,
                 calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
   flat_s, flat_y = np.concatenate(scores), np.concatenate(labels)
@@ -143,6 +143,7 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   result["window_auroc"] = float(metrics.roc_auc_score(flat_y[ready], flat_s[ready]))  # every ready window, stride 1
   episode_kinds = list(anom.episode_kind) + ["normal"] * stream.num_episodes
   magnitudes = list(anom.anomaly_magnitude) + [0.0] * stream.num_episodes
+  # "rules": the result file's key for the alarm rules, as the files on disk and scripts/online_summary.py have it
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
                                           low_quantile, sweep=True, episode_kinds=episode_kinds,
                                           episode_magnitudes=magnitudes)
@@ -169,15 +170,16 @@ def check_settings(hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.K
   values.number("batch", batch, lo=1, integer=True, fix="windows scored per call, e.g. 256")
   if stream_block is not None:
     values.number("stream_block", stream_block, lo=1, integer=True, fix="episodes per simulated block, or None")
-  online_eval.check_rule_settings(kinds, target_per_h, fit, k, n, ref_quantile, low_quantile, kinds_flag="--rules")
+  online_eval.check_rule_settings(kinds, target_per_h, fit, k, n, ref_quantile, low_quantile,
+                                  kinds_flag="--alarm_rules")
 
 
 def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_string("workdir", None, "trained workdir of a simulated task", required=True, flag_values=fv)
   flags.DEFINE_float("hours", 1.0, "hours of normal operation false alarms are counted on", flag_values=fv)
-  flags.DEFINE_float("target_per_h", 1.0, "false alarms per hour each rule is calibrated for", flag_values=fv)
-  flags.DEFINE_list("rules", list(alarms.KINDS), f"alarm rules, of {alarms.KINDS}", flag_values=fv)
-  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the per-run maxima give the level", flag_values=fv)
+  flags.DEFINE_float("target_per_h", 1.0, "false alarms per hour each alarm rule is fitted for", flag_values=fv)
+  flags.DEFINE_list("alarm_rules", list(alarms.KINDS), f"alarm rules, of {alarms.KINDS}", flag_values=fv)
+  flags.DEFINE_enum("fit", "gumbel", alarms.FITS, "how the level is fitted to the per-run maxima", flag_values=fv)
   flags.DEFINE_bool("rolling", False, "the rolling-K score (one noise level per sample)", flag_values=fv)
   flags.DEFINE_float("calibration_minutes", CALIBRATION_MINUTES, "minutes of a separate normal calibration "
                      "stream (0: the calibration split's normal episodes only)", flag_values=fv)
@@ -186,17 +188,17 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_float("ref_quantile", 0.95, "CUSUM's reference: this quantile of normal scores", flag_values=fv)
   flags.DEFINE_float("low_quantile", 0.9, "hysteresis' re-arm level: this quantile of normal scores", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
-  cli.define_score_settings(fv)
+  config_validation.define_score_settings(fv)
 
 
 def main(argv=None) -> None:
   prog = "python -m anofjax.online_long"
   fv = cli.parse(_define, argv, prog, __doc__)
-  kw = dict(hours=fv.hours, target_per_h=fv.target_per_h, kinds=tuple(fv.rules), fit=fv.fit,
+  kw = dict(hours=fv.hours, target_per_h=fv.target_per_h, kinds=tuple(fv.alarm_rules), fit=fv.fit,
             calibration_minutes=fv.calibration_minutes, k=fv.k, n=fv.n, ref_quantile=fv.ref_quantile,
             low_quantile=fv.low_quantile, seed=fv.seed)
   cli.check(prog, lambda: check_settings(**kw))
-  r = run(fv.workdir, rolling=fv.rolling, **kw, **cli.score_settings(fv))
+  r = run(fv.workdir, rolling=fv.rolling, **kw, **config_validation.score_settings(fv))
   for kd, o in r["rules"].items():
     print(f"{kd:12s} {o['rule']:45s} false alarms {o['false_alarms']} in {o['hours_normal']:.2f} h "
           f"({o['false_alarms_per_h']:.2f}/h), false stops {o['false_stops']} ({o['false_stops_per_h']:.2f}/h, "

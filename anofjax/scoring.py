@@ -6,7 +6,7 @@ raw windows in (force [N, L, Df], state [N, L, Ds], cond [N, Dc]), the scaling c
 one-step denoisings into one batched network call inside one jit-compiled function.
 
 Scorers of every method work on scaled batches (see anofjax/methods/base.py); `raw_score_fn` wraps
-one into the raw-window form that other pipelines call (anofjax/inference.py restores one from a workdir).
+one into the raw-window form that other pipelines call (anofjax/detector.py restores one from a workdir).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import cli, detectors, evaluation, metrics, scoring, sources
+from anofjax import cli, evaluation, experiment, metrics, migrate, scoring, sources
 
 READABLE = ("train", "calibration", "validation")  # what a choice may see
 # A choice scores a fixed random subset of at most this many windows of a split (IPA holds 39,944
@@ -96,7 +96,7 @@ def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
   path = os.path.join(workdir, "config.json")
   if not os.path.exists(path):
     raise FileNotFoundError(f"{path} is missing: fit the workdir first (python train.py ... --noevaluate)")
-  c = ml_collections.ConfigDict(json.load(open(path)))
+  c = ml_collections.ConfigDict(migrate.config(json.load(open(path))))
   for key, value in overrides.items():
     section, leaf = key.split(".")
     c[section][leaf] = value
@@ -106,7 +106,7 @@ def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
 def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
   """AUROC, AUPRC, F1_c and F1_best on the validation windows, F1_c's threshold from calibration."""
   config = _config(workdir, overrides)
-  det = detectors.restore(config, workdir)
+  det = experiment.restore(config, workdir)
   key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
   cal, val = readable(splits, "calibration"), readable(splits, "validation")
   s_cal = det.score(cal.roles(), det.scorers[0], jax.random.fold_in(key, 0), config.eval.batch_size)
@@ -162,7 +162,7 @@ def test_figures(path: str, progress: bool = True) -> list[dict]:
     config = _config(wd, {k: tuple(v) if isinstance(v, list) else v for k, v in sel["winner_settings"].items()})
     config.eval.default_only = True
     splits = sources.load_splits(config.data, progress=False)
-    det = detectors.restore(config, wd)
+    det = experiment.restore(config, wd, splits)
     for r in evaluation.evaluate(config, det, splits, progress=progress):
       rows.append(dict(workdir=wd, dataset=config.data.task, **{k: r[k] for k in (
           "scorer", "AUROC", "AUPRC", "F1_c", "F1_best", "n_calibration", "n_test")}))

@@ -26,20 +26,15 @@ def load_episodes(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
     # configs saved before the validation split existed (checkpoints' meta) draw it at its default size
     sizes = {s: tuple(dc.episodes[s]) for s in sim_dataset.SPLITS if s in dc.episodes}
     return sim_dataset.load(dc.task, seed=dc.seed, sizes=sizes, workers=dc.workers or None, progress=progress,
-                            version=sim_version(dc), noise=float(dc.get("sim_noise", 1.0)))
+                            version=int(dc.sim_version), noise=float(dc.sim_noise))
   if dc.source in real.DATASETS:
     return real.load(dc.source)
   if dc.source == "csv":
     from anofjax.data import csv_source
 
     # configs saved before rate_tolerance existed (checkpoints' meta) load with its default
-    return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz, dc.get("rate_tolerance", 0.05))
+    return csv_source.load(dc.root, dc.columns, dc.window, dc.rate_hz, dc.rate_tolerance)
   raise ValueError(f"unknown data.source {dc.source!r}; use 'sim', 'csv' or one of {real.DATASETS}")
-
-
-def sim_version(dc: ml_collections.ConfigDict) -> int:
-  """The simulation version of a data config; configs written before it was a setting had version 1."""
-  return int(dc.get("sim_version", 1))
 
 
 def data_files(dc: ml_collections.ConfigDict) -> tuple[str, list[str]] | None:
@@ -76,7 +71,7 @@ def fingerprint(dc: ml_collections.ConfigDict) -> dict:
   listed = data_files(dc)
   if listed is None:
     gen = dict(task=dc.task, seed=dc.seed, episodes={k: list(v) for k, v in dc.episodes.items()},
-               sim_version=sim_version(dc), sim_noise=float(dc.get("sim_noise", 1.0)))
+               sim_version=int(dc.sim_version), sim_noise=float(dc.sim_noise))
     return dict(source="sim", generation=gen)
   base, names = listed
   files = {n: dict(bytes=os.path.getsize(os.path.join(base, n)), sha256=_sha256(os.path.join(base, n)))
@@ -120,7 +115,7 @@ def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   out = windows.paper_splits(eps["train"], eps["calibration"], eps["test"], dc.window, dc.stride,
                              dc.n_train, dc.n_calibration, dc.n_test, dc.anomalous_fraction, dc.seed,
                              kind_shares=eps["test"].meta.get("kind_shares"), validation=eps["validation"],
-                             n_validation=dc.get("n_validation", dc.n_test))
+                             n_validation=dc.n_validation)
   if progress:
     for split in SPLITS:
       ep = eps[split]
@@ -132,4 +127,5 @@ def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   for split in ("validation", "test"):
     out[f"{split}_kind"] = np.asarray(eps[split].episode_kind)[out[split].episode]
   out["meta"] = eps["test"].meta
+  out["fingerprint"] = fingerprint(dc)
   return out

@@ -24,7 +24,7 @@ import numpy as np
 import optax
 import tqdm
 
-from anofjax import checkpoint, methods, sharding
+from anofjax import checkpoint, methods, migrate, sharding, sources
 from anofjax import workdir as workdir_lib
 from anofjax.data import scaling
 from anofjax.methods.base import Model
@@ -72,10 +72,24 @@ def batch_indices(seed: int, step: int, n: int, batch_size: int) -> np.ndarray:
   return np.random.default_rng([seed, step]).integers(0, n, batch_size)
 
 
+def check_same_run(saved: dict, current: dict, workdir: str) -> None:
+  """Refuse a stored run (a checkpoint's meta, a fitted method's pickle: {config, data, ...}) of another
+  defining config or of other data than `current`'s: a ConfigMismatchError, or a DataChangedError naming
+  the files. The same files under another root are the same data."""
+  saved = migrate.meta(saved)
+  checkpoint.check_same_config(saved["config"], current["config"], workdir)
+  if saved.get("data") is not None and current.get("data") is not None:
+    changed = sources.changes(saved["data"], current["data"])
+    if changed:
+      raise checkpoint.DataChangedError(f"{workdir} was fitted on other data than its config reads now: "
+                                        f"{'; '.join(changed[:5])}. Use a fresh --workdir, or the data it was fitted on.")
+
+
 def defining_config(config: ml_collections.ConfigDict) -> dict:
-  """The sections that determine the trained parameters (eval settings may change freely)."""
+  """The sections that determine the trained parameters (eval settings may change freely); a baseline's
+  config has no diffusion section."""
   c = json.loads(config.to_json())
-  return {k: c[k] for k in ("data", "model", "diffusion", "train")}
+  return {k: c[k] for k in ("data", "model", "diffusion", "train") if k in c}
 
 
 class Interrupted(KeyboardInterrupt):
@@ -136,17 +150,17 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   model = methods.from_config(config, dims)
   tx = make_optimizer(tc)
   key = jax.random.PRNGKey(tc.seed)
-  scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond,
-                               config.data.get("state_scaling", "minmax"),
+  scaler = scaling.fit_windows(train_w.force, train_w.state, train_w.cond, config.data.state_scaling,
                                names=scaling.channel_names(splits.get("meta", {})))
   mesh = sharding.make_mesh(config.parallel.devices)
   sharding.check_divisible(tc.batch_size, mesh, "train.batch_size")
   state = sharding.replicate(mesh, create_train_state(model, tx, jax.random.fold_in(key, 0x1A17)))
-  meta = dict(recipe=model.recipe, config=defining_config(config), scaler=scaling.to_json(scaler))
+  meta = dict(recipe=model.recipe, config=defining_config(config), scaler=scaling.to_json(scaler),
+              data=splits.get("fingerprint"))
   # Locked before the first write: a second trainer would interleave metrics.jsonl and race orbax's steps.
   with workdir_lib.lock(workdir, enabled=jax.process_index() == 0), \
        workdir_lib.writing(os.path.join(workdir, "checkpoints")):
-    mngr, state = checkpoint.resume(workdir, tc.save_every, state, meta["config"])
+    mngr, state = checkpoint.resume(workdir, tc.save_every, state, lambda saved: check_same_run(saved, meta, workdir))
     start = int(state.step)
     # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
     step_fn = sharding.jit_train_step(

@@ -18,6 +18,11 @@ DIMS = {"force": 6, "state": 9, "cond": 9}
 SIZES = {"default": (32, 64, 128), "paper": (256, 512, 1024), "online": (16, 32)}
 
 
+def timesteps(text: str) -> tuple[int, ...]:
+  """--config.eval.timesteps as evaluate.py spells it, '(1,10,20)' (the parentheses may be left out)."""
+  return tuple(int(t) for t in text.strip().strip("()").split(",") if t.strip())
+
+
 def machine() -> str:
   d = jax.devices()[0]
   kind = getattr(d, "device_kind", d.platform)

@@ -17,7 +17,7 @@ import ml_collections
 import numpy as np
 
 import _util
-from anofjax import inference, metrics, scoring
+from anofjax import detector, metrics, scoring
 from anofjax import sources
 
 
@@ -27,7 +27,7 @@ def main() -> None:
   ap.add_argument("--windows", type=int, default=2000)
   ap.add_argument("--out", default=None, help="also write the JSON here")
   args = ap.parse_args()
-  restored = {dtype: inference.load(args.workdir, score_dtype=dtype) for dtype in ("float32", "bfloat16")}
+  restored = {dtype: detector.load(args.workdir, score_dtype=dtype) for dtype in ("float32", "bfloat16")}
   meta = restored["float32"].meta
   if meta["recipe"]["method"] != "anofdiff":
     raise SystemExit(f"{args.workdir} holds a {meta['recipe']['method']} model; bfloat16 scoring is AnoF-Diff's")

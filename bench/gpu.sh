@@ -23,7 +23,7 @@ else
 fi
 python bench/throughput.py $SIZES --out "$OUT/throughput.json" > /dev/null 2> "$OUT/throughput.log" \
   || { tail -20 "$OUT/throughput.log"; exit 1; }
-python bench/throughput.py $BF16 --dtype bfloat16 --out "$OUT/throughput-bf16.json" > /dev/null 2> "$OUT/throughput-bf16.log" \
+python bench/throughput.py $BF16 --config.eval.score_dtype=bfloat16 --out "$OUT/throughput-bf16.json" > /dev/null 2> "$OUT/throughput-bf16.log" \
   || tail -20 "$OUT/throughput-bf16.log"
 if python -c "import torch; assert torch.cuda.is_available()" 2>/dev/null; then
   python bench/torch_reference.py --device cuda --batches 1 32 256 --out "$OUT/torch.json" > /dev/null \

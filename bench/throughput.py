@@ -1,11 +1,11 @@
 """Scoring throughput, achieved GFLOP/s against the machine's measured peaks, parallel vs iterative,
 training steps/s and compile times, all in one run on one machine.
 
-python bench/throughput.py [--sizes default paper] [--batches 1 32 256] [--timesteps 1,10,20,30] [--quick]
+python bench/throughput.py [--sizes default paper] [--batches 1 32 256] [--config.eval.timesteps='(1,10,20,30)'] [--quick]
                           [--out FILE.json]
 
 The model is AnoF-Diff's U-Net with random weights on the simulated tasks' channels (force 6,
-state 9, cond 9, L = 64), the scorer's K timesteps per window (--timesteps: another K, e.g. the
+state 9, cond 9, L = 64), the scorer's K timesteps per window (--config.eval.timesteps: another K, e.g. the
 paper's 1,10,...,90); its scores are not looked at, only timed.
 Prints one JSON object and a short table. On a CPU the paper-size network at B = 256 takes minutes
 per call and is left out unless --full.
@@ -98,10 +98,12 @@ def main() -> None:
   ap.add_argument("--sizes", nargs="+", default=["default", "paper"], choices=sorted(_util.SIZES))
   ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 256])
   ap.add_argument("--train-batches", type=int, nargs="+", default=[64, 256])
-  ap.add_argument("--chunk", type=int, default=None, help="windows per network call (default: the scorer's)")
-  ap.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"])
-  ap.add_argument("--timesteps", type=lambda s: tuple(int(t) for t in s.split(",")),
-                  default=scoring.DEFAULT_TIMESTEPS, help="comma-separated (default: the scorer's, "
+  # The score settings as evaluate.py spells them.
+  ap.add_argument("--config.eval.score_chunk", dest="chunk", type=int, default=None,
+                  help="windows per network call (default: the scorer's)")
+  ap.add_argument("--config.eval.score_dtype", dest="dtype", default="float32", choices=["float32", "bfloat16"])
+  ap.add_argument("--config.eval.timesteps", dest="timesteps", type=_util.timesteps,
+                  default=scoring.DEFAULT_TIMESTEPS, help="e.g. '(1,10,20)' (default: the scorer's, "
                   f"{','.join(map(str, scoring.DEFAULT_TIMESTEPS))}; the paper's: 1,10,20,...,90)")
   ap.add_argument("--reps", type=int, default=10)
   ap.add_argument("--quick", action="store_true", help="fewer repetitions and peak shapes (a smoke check)")

@@ -6,11 +6,11 @@ python train.py --config configs/csv.py:ablation --config.data.root=ROOT \
 python train.py --config configs/csv.py:method=conv_ae --config.data.root=ROOT   # a baseline on them
 
 Column roles are in config.data.columns (see anofjax/data/csv_source.py). Every window of the files is
-used (n_train = n_calibration = n_validation = n_test = 0): no sampling, no duplicates. Grammar in configs/base.py.
+used (n_train = n_calibration = n_validation = n_test = 0): no sampling, no duplicates. Grammar in anofjax/configs.py.
 """
 
-from configs import base
+from anofjax import configs
 
 
 def get_config(arg: str = ""):
-  return base.get_config(arg, task="csv")
+  return configs.get_config(arg, task="csv")

@@ -1,10 +1,10 @@
-"""AnoF-Diff on the real ipa_unscrewing recordings (anofjax/data/real.py): python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|ablation_nocond|method=NAME]
-
-Grammar in configs/base.py; configs/ipa_unscrewing.py:ITEMS is configs/anofdiff.py:task=ipa_unscrewing,ITEMS.
+"""AnoF-Diff, or method=NAME, on the real ipa_unscrewing recordings of anofjax/data/real.py (grammar in
+anofjax/configs.py):
+python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|ablation_nocond|method=NAME,...]
 """
 
-from configs import base
+from anofjax import configs
 
 
 def get_config(arg: str = ""):
-  return base.get_config(arg, task="ipa_unscrewing")
+  return configs.get_config(arg, task="ipa_unscrewing")

@@ -1,10 +1,9 @@
-"""AnoF-Diff on the simulated nut task: python train.py --config configs/nut.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME]
-
-Grammar in configs/base.py; configs/nut.py:ITEMS is configs/anofdiff.py:task=nut,ITEMS.
+"""AnoF-Diff, or method=NAME, on the simulated nut task (grammar in anofjax/configs.py):
+python train.py --config configs/nut.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME,...]
 """
 
-from configs import base
+from anofjax import configs
 
 
 def get_config(arg: str = ""):
-  return base.get_config(arg, task="nut")
+  return configs.get_config(arg, task="nut")

@@ -1,10 +1,9 @@
-"""AnoF-Diff on the simulated placement task: python train.py --config configs/placement.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME]
-
-Grammar in configs/base.py; configs/placement.py:ITEMS is configs/anofdiff.py:task=placement,ITEMS.
+"""AnoF-Diff, or method=NAME, on the simulated placement task (grammar in anofjax/configs.py):
+python train.py --config configs/placement.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME,...]
 """
 
-from configs import base
+from anofjax import configs
 
 
 def get_config(arg: str = ""):
-  return base.get_config(arg, task="placement")
+  return configs.get_config(arg, task="placement")

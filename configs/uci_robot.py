@@ -1,10 +1,10 @@
-"""AnoF-Diff on the real uci_robot recordings (anofjax/data/real.py): python train.py --config configs/uci_robot.py[:smoke|ablation|ablation_nocond|method=NAME]
-
-Grammar in configs/base.py; configs/uci_robot.py:ITEMS is configs/anofdiff.py:task=uci_robot,ITEMS.
+"""AnoF-Diff, or method=NAME, on the real uci_robot recordings of anofjax/data/real.py (grammar in
+anofjax/configs.py):
+python train.py --config configs/uci_robot.py[:smoke|ablation|ablation_nocond|method=NAME,...]
 """
 
-from configs import base
+from anofjax import configs
 
 
 def get_config(arg: str = ""):
-  return base.get_config(arg, task="uci_robot")
+  return configs.get_config(arg, task="uci_robot")

@@ -11,26 +11,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
 import numpy as np
 from sklearn.ensemble import IsolationForest
 from sklearn.metrics import roc_auc_score
 
-from anofjax import sources
+from anofjax import configs, sources
 from anofjax.data import scaling
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # for configs/
-from configs import base  # noqa: E402
 
 
 PAPER_IFOREST = {"placement": 0.674, "prying": 0.906, "socket": 0.666, "nut": 0.516}
 
 
 def iforest_auroc(task: str, seed: int = 0, sim_version: int | None = None, progress: bool = True) -> dict:
-  dc = base.get_base_config(task).data
+  dc = configs.get_config(task=task).data
   if sim_version is not None:
     dc.sim_version = sim_version
   t0 = time.perf_counter()

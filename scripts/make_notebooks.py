@@ -20,20 +20,18 @@ and the scorer is called as a plain function inside another jitted JAX function.
 
 Runs top to bottom on a laptop CPU in a few minutes. `ANOFJAX_NOTEBOOK_QUICK=1` (set by the test suite)
 shrinks the training further. Every step calls the package: nothing here is logic of its own."""),
-("code", """import os, sys, tempfile
+("code", """import os, tempfile
 import numpy as np
 import jax, jax.numpy as jnp
 import matplotlib.pyplot as plt
 from sklearn.metrics import roc_curve
 
-sys.path.insert(0, os.path.abspath(".."))  # configs/ live at the repository root
-from configs import socket as socket_config
 import anofjax
-from anofjax import experiment, metrics, online, online_eval
+from anofjax import configs, experiment, metrics, online, online_eval
 from anofjax import sources
 
 QUICK = os.environ.get("ANOFJAX_NOTEBOOK_QUICK") == "1"
-cfg = socket_config.get_config("smoke")  # 6 training episodes, L = 32, a 16-32 U-Net
+cfg = configs.get_config("smoke", task="socket")  # 6 training episodes, L = 32, a 16-32 U-Net
 cfg.train.steps = 150 if QUICK else 800
 cfg.eval.iterative = False
 workdir = tempfile.mkdtemp(prefix="anofjax-quickstart-")
@@ -81,10 +79,10 @@ plt.tight_layout()"""),
 
 `online_eval.run` sets tau as the paper does online (max score over three normal runs) and saves it
 with the model (`online.json`); the streaming detector keeps the last L samples in a fixed buffer."""),
-("code", """calib = online_eval.run(workdir, runs=3, rule="max", progress=False)
+("code", """calib = online_eval.run(workdir, runs=3, threshold_fit="max", progress=False)
 tau = calib["threshold"]
-restored = anofjax.inference.load(workdir)  # window length, channel counts, the saved tau
-det = online.StreamingDetector(restored.fn, restored.params, restored.length, restored.dims, threshold=tau)
+restored = anofjax.detector.load(workdir)  # window length, channel counts, the saved tau
+det = online.StreamingScorer(restored.fn, restored.params, restored.length, restored.dims, threshold=tau)
 ep = test.episode(anom_i)
 scores, alarms = np.full(len(ep["label"]), np.nan), np.zeros(len(ep["label"]), bool)
 for i in range(len(ep["label"])):

@@ -15,7 +15,7 @@ import argparse
 import json
 import os
 
-from anofjax import compare, methods
+from anofjax import entries, methods
 from anofjax.methods import anofdiff
 
 
@@ -24,7 +24,7 @@ def _entry(row: dict) -> str:
   if "entry" in row:
     return row["entry"]
   by_name = {"AnoF-Diff": "anofdiff", "Diffusion ablation": "ablation",
-             **{methods.module(m).NAME: m for m in ("iforest",) + compare.PAPER_BASELINES}}
+             **{methods.get(m).name: m for m in ("iforest",) + entries.PAPER_BASELINES}}
   return by_name[row["method"]]
 
 
@@ -39,12 +39,12 @@ def _read(path: str) -> list[dict]:
 
 def _without_c(rows: list[dict]) -> list[dict]:
   """Rows of a file written before the paper's ablation diffused c: its "ablation" is ablation_nocond."""
-  return [dict(r, entry="ablation_nocond", method=anofdiff.NAMES["all"]) if r["entry"] == "ablation" else r
+  return [dict(r, entry="ablation_nocond", method=anofdiff.NAMES["force_state"]) if r["entry"] == "ablation" else r
           for r in rows]
 
 
 def merge(paths: list[str], legacy: int = 0) -> list[dict]:
-  """legacy: how many of the first files were written before the "joint" ablation (see _without_c)."""
+  """legacy: how many of the first files were written before the paper's ablation (force_state_cond) (see _without_c)."""
   rows: list[dict] = []
   for i, path in enumerate(paths):
     new = _read(path)
@@ -59,19 +59,19 @@ def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("files", nargs="+", help="results.json files, earliest first")
   ap.add_argument("--out", required=True)
-  ap.add_argument("--columns", default=",".join(compare.METRICS))
+  ap.add_argument("--columns", default=",".join(entries.METRICS))
   ap.add_argument("--legacy", type=int, default=0,
                   help="the first LEGACY files were written before the ablation diffused c (before December "
                        "2026, e.g. results/results.json): their ablation rows are the one without c")
   args = ap.parse_args(argv)
   rows = merge(args.files, args.legacy)
-  order = {m: i for i, m in enumerate(compare.METHODS)}
+  order = {m: i for i, m in enumerate(entries.METHODS)}
   rows.sort(key=lambda r: order[r["entry"]])  # the table's rows in the comparison's order
-  tasks = list(dict.fromkeys(t for t in compare.TASKS + compare.REAL_TASKS if any(r["task"] == t for r in rows)))
+  tasks = list(dict.fromkeys(t for t in entries.TASKS + entries.REAL_TASKS if any(r["task"] == t for r in rows)))
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "results.json"), "w") as f:
     json.dump(rows, f, indent=1)
-  print(compare.write_all(rows, tasks, args.out, args.columns.split(",")))
+  print(entries.write_all(rows, tasks, args.out, args.columns.split(",")))
 
 
 if __name__ == "__main__":

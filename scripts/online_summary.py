@@ -21,7 +21,7 @@ import json
 import os
 import re
 
-from anofjax import metrics, scoring
+from anofjax import metrics, report, scoring
 
 TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("threshold", "persistence", "hysteresis", "cusum")
@@ -78,25 +78,24 @@ def rows(results: list[dict]) -> list[dict]:
 
 
 def markdown(table: list[dict]) -> str:
-  head = ("| task | detector | score | fit | rule | false stops / h (95 % upper bound) | false alarms / h | detected "
-          "| median delay (s) | stopped before onset | detected per kind |")
-  lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
+  header = ["task", "detector", "score", "fit", "rule", "false stops / h (95 % upper bound)", "false alarms / h",
+            "detected", "median delay (s)", "stopped before onset", "detected per kind"]
+  rows = []
   for r in table:
     delay = "–" if r["median_delay_s"] is None else f"{r['median_delay_s']:.2f}"
     kinds = ", ".join(f"{k} {d}/{n}" for k, (d, n) in r.get("detected_by_kind", {}).items())
-    lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['fit']} | {r['describe']} | "
+    rows.append([r["task"], r["detector"], r["mode"], r["fit"], r["describe"],
                  f"{r['false_stops']} in {r['hours_normal']:.2f} h: {r['false_stops_per_h']:.2f} "
-                 f"(≤ {r['false_stops_per_h_upper95']:.2f}) | "
-                 f"{r['false_alarms_per_h']:.2f} | {r['detected']}/{r['anomalous']} | {delay} | "
-                 f"{r['stopped_before_onset']}/{r['anomalous']} | {kinds} |")
-  return "\n".join(lines) + "\n"
+                 f"(≤ {r['false_stops_per_h_upper95']:.2f})", f"{r['false_alarms_per_h']:.2f}",
+                 f"{r['detected']}/{r['anomalous']}", delay, f"{r['stopped_before_onset']}/{r['anomalous']}", kinds])
+  return report.markdown(header, rows)
 
 
 def missed(table: list[dict], rule: str = "threshold") -> str:
   """Per row of `rule` whose result records its runs: each kind's runs, detected or not, by magnitude
   (pushes: N; obstructions: how little room is left, 0-1), with the peak D over the level of the missed."""
-  lines = ["| task | detector | score | fit | kind | detected (magnitude) | missed (magnitude: peak / level) |",
-           "|---|---|---|---|---|---|---|"]
+  header = ["task", "detector", "score", "fit", "kind", "detected (magnitude)", "missed (magnitude: peak / level)"]
+  rows = []
   for r in table:
     if r["rule"] != rule or not r.get("anomalous_runs"):
       continue
@@ -105,8 +104,8 @@ def missed(table: list[dict], rule: str = "threshold") -> str:
       hit = ", ".join(f"{a.get('magnitude', 0.0):.3g}" for a in runs if a["detected"]) or "–"
       miss = ", ".join(f"{a.get('magnitude', 0.0):.3g}: {a['peak']:.2f}" if a["peak"] is not None
                        else f"{a.get('magnitude', 0.0):.3g}" for a in runs if not a["detected"]) or "–"
-      lines.append(f"| {r['task']} | {r['detector']} | {r['mode']} | {r['fit']} | {kind} | {hit} | {miss} |")
-  return "\n".join(lines) + "\n"
+      rows.append([r["task"], r["detector"], r["mode"], r["fit"], kind, hit, miss])
+  return report.markdown(header, rows)
 
 
 def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), modes=("full", "rolling")) -> None:

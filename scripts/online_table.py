@@ -9,7 +9,9 @@ import json
 import os
 import sys
 
-RULES = ("max", "mean_std", "quantile")
+from anofjax import migrate, report
+
+FITS = ("max", "mean_std", "quantile")  # alarms.THRESHOLD_FITS
 
 
 def _fmt(v, spec: str) -> str:
@@ -17,21 +19,22 @@ def _fmt(v, spec: str) -> str:
 
 
 def main(workdirs: list[str]) -> None:
-  print("| workdir | rule | τ | detected | delay median / p90 (s) | stopped before onset | "
-        "normal runs with an alarm | false alarms / normal run | false alarms / h |")
-  print("|---|---|---|---|---|---|---|---|---|")
+  header = ["workdir", "threshold fit", "τ", "detected", "delay median / p90 (s)", "stopped before onset",
+            "normal runs with an alarm", "false alarms / normal run", "false alarms / h"]
+  rows = []
   for wd in workdirs:
-    r = json.load(open(os.path.join(wd, "online.json")))
-    for rule in RULES:
-      m = r["rules"][rule]
+    r = migrate.threshold_file(json.load(open(os.path.join(wd, "online.json"))))
+    for fit in FITS:
+      m = r["rules"][fit]
       name = {"max": f"max of {r['calibration_runs']} normal runs", "mean_std": f"mean + {r['k_std']} std",
-              "quantile": f"{1 - r['false_alarm_rate']:.2f} quantile"}[rule]
-      print(f"| {os.path.basename(wd.rstrip('/'))} | {name} | {m['threshold']:.3f} | "
-            f"{m['detected_fraction'] * m['n_anomalous']:.0f}/{m['n_anomalous']} | "
-            f"{_fmt(m['delay_median_s'], '.2f')} / {_fmt(m['delay_p90_s'], '.2f')} | "
-            f"{m['early_stop_fraction'] * m['n_anomalous']:.0f}/{m['n_anomalous']} | "
-            f"{m['normal_episodes_with_alarm'] * m['n_normal']:.0f}/{m['n_normal']} | "
-            f"{m['false_alarms_per_normal_episode']:.2f} | {m['false_alarms_per_hour']:.0f} |")
+              "quantile": f"{1 - r['false_alarm_rate']:.2f} quantile"}[fit]
+      rows.append([os.path.basename(wd.rstrip("/")), name, f"{m['threshold']:.3f}",
+                   f"{m['detected_fraction'] * m['anomalous']:.0f}/{m['anomalous']}",
+                   f"{_fmt(m['median_delay_s'], '.2f')} / {_fmt(m['delay_p90_s'], '.2f')}",
+                   f"{m['stopped_before_onset_fraction'] * m['anomalous']:.0f}/{m['anomalous']}",
+                   f"{m['false_stops_fraction'] * m['normal_runs']:.0f}/{m['normal_runs']}",
+                   f"{m['false_alarms_per_normal_run']:.2f}", f"{m['false_alarms_per_h']:.0f}"])
+  print(report.markdown(header, rows), end="")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ import collections
 import json
 import os
 
+from anofjax import report
+
 TASKS = ("placement", "prying", "socket", "nut")
 
 
@@ -47,16 +49,8 @@ def collect(pairs: list[str], extra: set[tuple[str, str]]) -> tuple[dict, list[f
 def markdown(table: dict, levels: list[float], rows: list[str]) -> str:
   tasks = [t for t in TASKS if t in table] + sorted(set(table) - set(TASKS))
   head = [f"{t} ×{lv:g}" for t in tasks for lv in levels]
-  out = ["| method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
-  for row in rows:
-    cells = []
-    for t in tasks:
-      best = {lv: max((v.get(lv, -1) for v in table[t].values()), default=-1) for lv in levels}
-      for lv in levels:
-        v = table[t].get(row, {}).get(lv)
-        cells.append("" if v is None else (f"**{v:.3f}**" if v == best[lv] else f"{v:.3f}"))
-    out.append(f"| {row} | " + " | ".join(cells) + " |")
-  return "\n".join(out) + "\n"
+  cells = [[row] + [table[t].get(row, {}).get(lv, "") for t in tasks for lv in levels] for row in rows]
+  return report.markdown(["method"] + head, cells, best=head)  # a missing cell is empty
 
 
 def figure(table: dict, levels: list[float], rows: list[str], path: str) -> None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from anofjax import report
+
 TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("push", "push_state", "obstruction", "missing")
 
@@ -32,20 +34,13 @@ def main(argv=None) -> None:
       rows[(r["method"], r["scorer"], r["task"])] = r
   if args.by_kind:
     kinds = [k for k in KINDS if any(k in r.get("by_kind", {}) for r in rows.values())]
-    print("| task | method | scorer | AUROC | " + " | ".join(kinds) + " |")
-    print("|---|---|---|---|" + "---|" * len(kinds))
+    header = ["task", "method", "scorer", "AUROC", *kinds]
+    cells = lambda r: [r["AUROC"]] + [r.get("by_kind", {}).get(k, {}).get("AUROC") for k in kinds]
   else:
-    print("| task | method | scorer | F1_c | F1_best (oracle) | AUROC | AUPRC |")
-    print("|---|---|---|---|---|---|---|")
-  for key in sorted(rows, key=_order):
-    r = rows[key]
-    if args.by_kind:
-      per = r.get("by_kind", {})
-      vals = [f"{per[k]['AUROC']:.3f}" if k in per else "–" for k in kinds]
-      print(f"| {r['task']} | {r['method']} | {r['scorer']} | {r['AUROC']:.3f} | " + " | ".join(vals) + " |")
-    else:
-      print(f"| {r['task']} | {r['method']} | {r['scorer']} | " +
-            " | ".join(f"{r[k]:.3f}" for k in ("F1_c", "F1_best", "AUROC", "AUPRC")) + " |")
+    header = ["task", "method", "scorer", "F1_c", "F1_best (oracle)", "AUROC", "AUPRC"]
+    cells = lambda r: [r[k] for k in ("F1_c", "F1_best", "AUROC", "AUPRC")]
+  table = [[r["task"], r["method"], r["scorer"], *cells(r)] for r in (rows[k] for k in sorted(rows, key=_order))]
+  print(report.markdown(header, table), end="")
 
 
 if __name__ == "__main__":

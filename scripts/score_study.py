@@ -26,7 +26,7 @@ import ml_collections
 import numpy as np
 from sklearn import metrics as skm
 
-from anofjax import diffusion, inference, metrics, schedule, scoring, selection
+from anofjax import detector, diffusion, metrics, migrate, report, schedule, scoring, selection
 from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
@@ -66,8 +66,8 @@ def candidates(e: np.ndarray, cal: np.ndarray, timesteps, weights: np.ndarray) -
 
 
 def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
-  config = ml_collections.ConfigDict(json.load(open(f"{workdir}/config.json")))
-  s = inference.load(workdir)
+  config = ml_collections.ConfigDict(migrate.config(json.load(open(f"{workdir}/config.json"))))
+  s = detector.load(workdir)
   recipe = s.meta["recipe"]
   spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
   timesteps = scoring.PAPER_TIMESTEPS  # the candidates pool the paper's ten levels, whatever the default
@@ -103,14 +103,13 @@ def table(rows: list[dict], metric: str) -> str:
   mean = {(c, t): float(np.mean([r[metric] for r in rows if r["candidate"] == c and r["task"] == t]))
           for c in cands for t in tasks}
   seeds = {t: len({r["workdir"] for r in rows if r["task"] == t}) for t in tasks}
-  head = f"| {metric} | " + " | ".join(f"{t} ({seeds[t]})" for t in tasks) + " | mean | worst change |"
-  lines = [head, "|" + "---|" * (len(tasks) + 3)]
+  header = [metric] + [f"{t} ({seeds[t]})" for t in tasks] + ["mean", "worst change"]
+  cells = []
   for c in cands:
     delta = [mean[(c, t)] - mean[("paper", t)] for t in tasks]
-    cells = [f"{mean[(c, t)]:.3f}" for t in tasks]
-    lines.append(f"| {c} | " + " | ".join(cells) + f" | {np.mean([mean[(c, t)] for t in tasks]):.3f} | "
-                 f"{min(delta):+.3f} |")
-  return "\n".join(lines)
+    cells.append([c] + [mean[(c, t)] for t in tasks] + [float(np.mean([mean[(c, t)] for t in tasks])),
+                                                        f"{min(delta):+.3f}"])
+  return report.markdown(header, cells)
 
 
 def main() -> None:
@@ -131,7 +130,7 @@ def main() -> None:
   for path in args.tables:
     rows += json.load(open(path))
   if args.tables:
-    print(table(rows, "AUROC") + "\n\n" + table(rows, "AUPRC"))
+    print(table(rows, "AUROC") + "\n" + table(rows, "AUPRC"), end="")
 
 
 if __name__ == "__main__":

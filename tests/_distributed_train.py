@@ -1,23 +1,21 @@
 """One process of the 2-process training in tests/test_sharding.py (not a test module itself).
 
-python tests/_distributed_train.py PROCESS_ID NUM_PROCESSES PORT WORKDIR
+PYTHONPATH=. python tests/_distributed_train.py PROCESS_ID NUM_PROCESSES PORT WORKDIR
 Trains the tiny toy model data-parallel over every process's devices, through the config flags that
-train.py uses; process 0 saves the final parameters to WORKDIR/params.npz.
+train.py uses; process 0 saves the final parameters to WORKDIR/params.npz. Python puts tests/ (this
+script's folder) on the path, for test_train's helpers; anofjax comes from the install or PYTHONPATH.
 """
 
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
 
 def main(pid: int, nproc: int, port: int, workdir: str) -> None:
   from anofjax import sharding  # only this before initialize: nothing may touch a device first
-  from configs import socket as socket_config
+  from anofjax import configs
   from test_train import _tiny
 
-  cfg = _tiny(socket_config.get_config())
+  cfg = _tiny(configs.get_config(task="socket"))
   cfg.train.batch_size, cfg.model.groups = 16, 4  # as test_sharding._config
   cfg.parallel.update(distributed=True, coordinator=f"localhost:{port}", num_processes=nproc, process_id=pid)
   sharding.initialize_distributed(cfg.parallel)

@@ -1,4 +1,31 @@
+import collections
+
+import jax
 import pytest
+
+# jax.monitoring's event for one XLA compilation (also emitted on a persistent-cache hit), with the
+# jitted function's name: a public stand-in for the private `jitted._cache_size()`.
+BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+_compiles = collections.Counter()  # per "jit(NAME)", since the current test started
+
+
+def _count_compile(event: str, duration_secs: float, fun_name: str = "", **kwargs) -> None:
+  del duration_secs, kwargs
+  if event == BACKEND_COMPILE_EVENT:
+    _compiles[fun_name] += 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compile)
+
+
+def compiles(fn) -> int:
+  """XLA compilations of the jitted `fn` in this test so far (of any jitted function of fn's name)."""
+  return _compiles[f"jit({fn.__name__})"]
+
+
+@pytest.fixture(autouse=True)
+def _count_compiles_per_test():
+  _compiles.clear()
 
 
 @pytest.fixture(autouse=True)
@@ -10,10 +37,9 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory):
   """(config, workdir, eval result) of a smoke AnoF-Diff run on the simulated placement task."""
-  from anofjax import experiment
-  from configs import placement as placement_config
+  from anofjax import configs, experiment
 
-  cfg = placement_config.get_config("smoke")
+  cfg = configs.get_config("smoke", task="placement")
   cfg.train.steps = 200
   cfg.eval.iterative_windows = 64
   workdir = str(tmp_path_factory.mktemp("smoke"))

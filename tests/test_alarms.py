@@ -1,10 +1,11 @@
 """Alarm rules on synthetic score streams with known answers (a step, a ramp, a single spike, noise
-only), the streaming detector alarming as the offline scan does, and calibration to a false-alarm rate
-per hour: its rate on fresh normal streams is the target's, counted."""
+only), the streaming scorer alarming as the offline scan does, the threshold fits' alarms as by hand,
+and the fit to a false-alarm rate per hour: its rate on fresh normal streams is the target's, counted."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compiles
 
 from anofjax import alarms, online
 
@@ -80,18 +81,32 @@ def test_rules_run_on_many_streams_at_once_like_one_at_a_time():
       np.testing.assert_allclose(stat[:, j], one_stat, rtol=1e-6)
 
 
-def test_the_streaming_detector_alarms_exactly_as_the_offline_scan():
+def test_the_streaming_scorer_alarms_exactly_as_the_offline_scan():
   rng = np.random.default_rng(2)
   force = np.r_[rng.uniform(0, 1, 30), rng.uniform(1.5, 3, 10), rng.uniform(0, 1, 20)]
   rule = alarms.Rule("cusum", 2.0, ref=1.0)
-  det = online.StreamingDetector(lambda p, w, k: jnp.abs(w["force"][:, -1, 0]), {}, L, {"force": 1, "state": 0,
-                                 "cond": 0}, rule=rule)
+  det = online.StreamingScorer(lambda p, w, k: jnp.abs(w["force"][:, -1, 0]), {}, L, {"force": 1, "state": 0,
+                               "cond": 0}, rule=rule)
   streamed = np.array([det.feed([f], np.zeros(0), np.zeros(0))["alarm"][0] for f in force])
   offline, _ = alarms.run(rule, np.where(np.arange(len(force)) >= L - 1, force, np.nan))
   np.testing.assert_array_equal(streamed, offline)
-  assert streamed.any() and det._step._cache_size() == 1
+  assert streamed.any() and compiles(det._step) == 1
   det.reset()  # a new episode starts from S = 0
   assert float(det.alarm_state["rule"]["cusum"][0]) == 0.0
+
+
+@pytest.mark.parametrize("fit, level, hand", [
+    ("max", 3.0, [5, 6, 8]),  # the largest calibration score
+    ("mean_std", 1.5 + 0.5 * np.sqrt(1.25), [2, 3, 4, 5, 6, 8]),  # mean 1.5, std sqrt(1.25) of 0, 1, 2, 3
+    ("quantile", 2.25, [3, 4, 5, 6, 8]),  # the 0.75 quantile of 0, 1, 2, 3: 2 + 0.25 (3 - 2)
+])
+def test_the_threshold_fits_alarm_through_the_threshold_rule_as_by_hand(fit, level, hand):
+  cal = [np.r_[LEAD, 1.0, 2.0], np.r_[LEAD, 3.0, 0.0]]
+  rule = alarms.fit_threshold(cal, fit, k_std=0.5, false_alarm_rate=0.25, not_ready=L - 1)
+  assert rule.kind == "threshold" and rule.level == pytest.approx(level)
+  s = np.r_[LEAD, 0.5, 2.0, 2.1, 2.3, 3.0, 3.5, np.inf, 1.0, np.nan]  # bad data (inf, NaN) alarms
+  a, _ = alarms.run(rule, s, not_ready=L - 1)
+  assert np.flatnonzero(a).tolist() == [i + L - 1 for i in hand]
 
 
 def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
@@ -104,7 +119,7 @@ def test_calibration_reaches_the_target_rate_on_fresh_normal_streams():
   for kind, kw in (("threshold", {}), ("persistence", dict(k=2, n=3)), ("cusum", {})):
     per_h = {}
     for fit in alarms.FITS:
-      a, _ = alarms.run(alarms.calibrate(kind, cal, 100.0, 5.0, fit=fit, **kw), fresh)
+      a, _ = alarms.run(alarms.fit_rule(kind, cal, 100.0, 5.0, fit=fit, **kw), fresh)
       per_h[fit] = a.any(axis=0).sum() / 10.0
     assert 2.5 < per_h["empirical"] < 10.0, (kind, per_h)
     assert per_h["loggumbel"] <= per_h["gumbel"] <= per_h["empirical"] and per_h["gumbel"] > 0.5, (kind, per_h)
@@ -143,13 +158,13 @@ def test_calibration_and_rules_refuse_what_has_no_answer():
     alarms.Rule("ewma", 1.0)
   runs = [np.r_[LEAD, np.ones(20)], np.r_[LEAD, 1.0, np.nan, np.ones(18)], np.r_[LEAD, np.ones(20)]]
   with pytest.raises(ValueError, match="run 1 has non-finite scores"):
-    alarms.calibrate("threshold", runs, 100.0, 1.0)
+    alarms.fit_rule("threshold", runs, 100.0, 1.0)
   with pytest.raises(ValueError, match="at least one per run"):
-    alarms.calibrate("threshold", [np.ones(100)] * 3, 100.0, 3600.0)
+    alarms.fit_rule("threshold", [np.ones(100)] * 3, 100.0, 3600.0)
   with pytest.raises(ValueError, match="needs at least 3"):
     alarms.level_for([1.0, 2.0], 0.01)
   with pytest.raises(ValueError, match="the gpd fit needs more normal runs"):
     alarms.level_for([1.0, 2.0, 3.0, 4.0, 5.0], 0.01, "gpd")
   with pytest.raises(ValueError, match="a threshold .* or an alarm rule"):
-    online.StreamingDetector(lambda p, w, k: w["force"][:, -1, 0], {}, L, {"force": 1, "state": 0, "cond": 0},
-                             threshold=1.0, rule=alarms.Rule("threshold", 1.0))
+    online.StreamingScorer(lambda p, w, k: w["force"][:, -1, 0], {}, L, {"force": 1, "state": 0, "cond": 0},
+                           threshold=1.0, rule=alarms.Rule("threshold", 1.0))

@@ -49,16 +49,16 @@ def test_a_rule_with_a_non_finite_parameter_is_refused(kw, match):
 
 
 @pytest.mark.parametrize("threshold", [np.nan, np.inf])
-def test_a_streaming_detector_with_a_nan_or_infinite_threshold_is_refused(threshold):
+def test_a_streaming_scorer_with_a_nan_or_infinite_threshold_is_refused(threshold):
   with pytest.raises(ValueError, match="threshold = .*must be finite.*calibrate"):
-    online.StreamingDetector(lambda p, w, k: jnp.zeros(1), {}, length=4, dims={"force": 1, "state": 1, "cond": 1},
-                             threshold=threshold)
+    online.StreamingScorer(lambda p, w, k: jnp.zeros(1), {}, length=4, dims={"force": 1, "state": 1, "cond": 1},
+                           threshold=threshold)
 
 
-def test_a_streaming_detector_with_a_non_positive_gap_is_refused():
+def test_a_streaming_scorer_with_a_non_positive_gap_is_refused():
   with pytest.raises(ValueError, match="max_gap_s = -1.0: must be > 0"):
-    online.StreamingDetector(lambda p, w, k: jnp.zeros(1), {}, length=4, dims={"force": 1, "state": 1, "cond": 1},
-                             threshold=1.0, max_gap_s=-1.0)
+    online.StreamingScorer(lambda p, w, k: jnp.zeros(1), {}, length=4, dims={"force": 1, "state": 1, "cond": 1},
+                           threshold=1.0, max_gap_s=-1.0)
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -76,29 +76,29 @@ def test_alarm_calibration_refuses_values_out_of_range_before_reading_scores(kw,
   monkeypatch.setattr(alarms, "run_maxima", lambda *a, **k: pytest.fail("scores were read"))
   args = dict(dict(kind="threshold", rate_hz=100.0, target_per_h=1.0), **kw)
   with pytest.raises(ValueError, match=match):
-    alarms.calibrate(args.pop("kind"), NORMAL, args.pop("rate_hz"), args.pop("target_per_h"), **args)
+    alarms.fit_rule(args.pop("kind"), NORMAL, args.pop("rate_hz"), args.pop("target_per_h"), **args)
 
 
 def test_an_infinite_score_in_a_calibration_run_is_refused():
   runs = [r.copy() for r in NORMAL]
   runs[2][50] = np.inf
   with pytest.raises(ValueError, match="calibration run 2 has non-finite scores"):
-    alarms.calibrate("threshold", runs, 100.0, 1.0)
+    alarms.fit_rule("threshold", runs, 100.0, 1.0)
 
 
-@pytest.mark.parametrize("kw, match", [(dict(rule="mean_std", k_std=-3.0), "k_std = -3.0: must be >= 0"),
-                                       (dict(rule="mean_std", k_std=np.nan), "k_std = nan: must be finite"),
-                                       (dict(rule="quantile", false_alarm_rate=0.0), "false_alarm_rate = 0.0"),
-                                       (dict(rule="median"), "unknown calibration rule 'median'"),
+@pytest.mark.parametrize("kw, match", [(dict(fit="mean_std", k_std=-3.0), "k_std = -3.0: must be >= 0"),
+                                       (dict(fit="mean_std", k_std=np.nan), "k_std = nan: must be finite"),
+                                       (dict(fit="quantile", false_alarm_rate=0.0), "false_alarm_rate = 0.0"),
+                                       (dict(fit="median"), "unknown threshold fit 'median'"),
                                        (dict(not_ready=-1), "not_ready = -1: must be >= 0")])
-def test_threshold_calibration_refuses_values_that_would_not_protect(kw, match):
+def test_threshold_fits_refuse_values_that_would_not_protect(kw, match):
   with pytest.raises(ValueError, match=match):
-    online.calibrate([np.abs(r[3:]) for r in NORMAL], **kw)
+    alarms.fit_threshold([np.abs(r[3:]) for r in NORMAL], **kw)
 
 
 def test_a_calibrated_threshold_lies_above_the_normal_mean():
   runs = [np.abs(r[3:]) for r in NORMAL]
-  tau = online.calibrate(runs, rule="mean_std", k_std=0.0)
+  tau = alarms.fit_threshold(runs, fit="mean_std", k_std=0.0).level
   assert tau == pytest.approx(np.concatenate(runs).mean())
 
 

@@ -11,11 +11,10 @@ import os
 import numpy as np
 import pytest
 
-from anofjax import sources
+from anofjax import configs, sources
 from anofjax.data import csv_source, episodes
 from anofjax.sim import __main__ as sim_cli
 from anofjax.sim import generate
-from configs import csv as csv_config
 
 HEADER = ["time", "fx", "fy", "fz", "tx", "ty", "tz", "qx", "qy", "qz", "qw", "label"]
 N = 40  # rows per file
@@ -52,7 +51,7 @@ def _layout(root, rate=100.0):
 
 
 def _config(root, **columns):
-  cfg = csv_config.get_config()
+  cfg = configs.get_config(task="csv")
   cfg.data.root, cfg.data.window = str(root), L
   cfg.data.columns.update(columns)
   return cfg

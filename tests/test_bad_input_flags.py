@@ -17,12 +17,12 @@ import jax
 import numpy as np
 import pytest
 
-from anofjax import config_validation, diffusion, evaluation, experiment, inference, online_eval, online_long, scoring
+from anofjax import config_validation, detector, diffusion, evaluation, experiment, online_eval, online_long, scoring
+from anofjax import configs, export
 from anofjax import train as train_lib
 from anofjax import workdir as workdir_lib
 from anofjax.data import windows as windows_lib
-from configs import placement
-from configs import vae as vae_config
+from anofjax.methods import anofdiff
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -33,7 +33,7 @@ def _no_work(monkeypatch):
   def loaded(*a, **kw):
     raise AssertionError("the workdir was loaded: the bad value was not refused before the work")
 
-  monkeypatch.setattr(inference, "load", loaded)
+  monkeypatch.setattr(detector, "load", loaded)
   monkeypatch.setattr(evaluation, "evaluate", loaded)
 
 
@@ -56,7 +56,7 @@ def _toy_splits(n: int, length: int = 16):
 
 def _tiny_config(steps: int = 2, batch_size: int = 8):
   """The MLP VAE at its smoke size: its state builds in a second (AnoF-Diff's U-Net takes a minute on a CPU)."""
-  c = vae_config.get_config("task=socket,smoke")
+  c = configs.get_config("method=vae,smoke", task="socket")
   c.data.window = 16
   c.train.steps, c.train.batch_size, c.train.save_every, c.train.warmup_steps, c.train.log_every = (
       steps, batch_size, steps, 1, steps)
@@ -80,7 +80,7 @@ def _tiny_config(steps: int = 2, batch_size: int = 8):
     (dict(low_quantile=0.0), "--low_quantile = 0.0: must lie in (0, 1)"),
     (dict(seed=0.5), "--seed = 0.5: must be an integer"),
     (dict(batch=0), "batch = 0: must be >= 1"),
-    (dict(kinds=("ewma",)), "--rules: unknown alarm rule(s) ['ewma']"),
+    (dict(kinds=("ewma",)), "--alarm_rules: unknown alarm rule(s) ['ewma']"),
     (dict(fit="normal"), "--fit = 'normal': must be one of"),
 ])
 def test_online_long_refuses_a_bad_setting_before_any_simulation_or_scoring(tmp_path, monkeypatch, kw, says):
@@ -112,8 +112,8 @@ def test_online_long_command_line_refuses_a_bad_flag_with_a_usage_error(tmp_path
 
 
 @pytest.mark.parametrize("kw, says", [
-    (dict(rule="mean_std", k_std=-3), "--k_std = -3: must be >= 0; mean_std's tau is the normal scores' mean + "
-                                      "k_std std: below 0 it sits under most normal scores"),
+    (dict(threshold_fit="mean_std", k_std=-3), "--k_std = -3: must be >= 0; mean_std's tau is the normal scores' "
+                                               "mean + k_std std: below 0 it sits under most normal scores"),
     (dict(k_std=float("nan")), "--k_std = nan: must be finite"),
     (dict(false_alarm_rate=0.0), "--false_alarm_rate = 0.0: must lie in (0, 1)"),
     (dict(false_alarm_rate=1.5), "--false_alarm_rate = 1.5: must lie in (0, 1)"),
@@ -123,7 +123,7 @@ def test_online_long_command_line_refuses_a_bad_flag_with_a_usage_error(tmp_path
     (dict(fit="normal"), "--fit = 'normal': must be one of"),
 ])
 def test_online_eval_refuses_a_bad_setting_before_any_scoring(tmp_path, monkeypatch, kw, says):
-  """--rule=mean_std --k_std=-3 used to write a tau below most normal scores into online.json, as
+  """--threshold_fit=mean_std --k_std=-3 used to write a tau below most normal scores into online.json, as
   deployable; a rate outside (0, 1) or a non-positive --target_per_h failed after the scoring."""
   _no_work(monkeypatch)
   with pytest.raises(ValueError, match=re.escape(says)):
@@ -133,7 +133,7 @@ def test_online_eval_refuses_a_bad_setting_before_any_scoring(tmp_path, monkeypa
 def test_online_eval_command_line_refuses_a_negative_k_std_with_a_usage_error(tmp_path, monkeypatch, capsys):
   _no_work(monkeypatch)
   with pytest.raises(SystemExit) as e:
-    online_eval.main(["--workdir", str(tmp_path), "--rule=mean_std", "--k_std=-3"])
+    online_eval.main(["--workdir", str(tmp_path), "--threshold_fit=mean_std", "--k_std=-3"])
   assert e.value.code == 2 and "--k_std = -3.0: must be >= 0" in capsys.readouterr().err
   assert not (tmp_path / "online.json").exists()
 
@@ -142,6 +142,50 @@ def test_alarm_rule_settings_are_checked_before_calibration_in_rate_rules():
   with pytest.raises(ValueError, match=re.escape("--k = 4, --n = 3: persistence")):
     online_eval.rate_rules([np.zeros(10)] * 3, [np.zeros(10)], [np.zeros(10, bool)], 100.0, ("persistence",), k=4,
                            n=3)
+
+
+
+# 2b. the score settings of online_eval, online_long and export, spelled as for evaluate.py
+
+
+def _out(entry, tmp_path) -> list:
+  return ["--out", str(tmp_path / "socket.anofjax")] if entry is export else []
+
+
+@pytest.mark.parametrize("entry", [online_eval, online_long, export])
+@pytest.mark.parametrize("flag, says", [
+    ("--config.eval.timesteps=(0,10)", "flag --config.eval.timesteps=[0, 10]: must be a non-empty tuple of integers"),
+    ("--config.eval.timesteps=(1.5,10)", "flag --config.eval.timesteps=[1.5, 10]: must be a non-empty tuple of "
+                                         "integers"),
+    ("--config.eval.error=mse", "flag --config.eval.error=mse: must be 'squared' or 'norm'"),
+    ("--config.eval.score_dtype=float16", "flag --config.eval.score_dtype=float16: must be 'float32' or 'bfloat16'"),
+    ("--config.eval.iterative_start=0", "flag --config.eval.iterative_start=0: must be >= 1"),
+    ("--config.eval.stepz=3", "unknown config key stepz"),
+    ("--timesteps=1,10,20", "Unknown command line flag 'timesteps'"),  # the spelling before evaluate.py's
+])
+def test_a_bad_score_setting_is_a_usage_error_of_every_workdir_entry_point(tmp_path, monkeypatch, capsys, entry,
+                                                                          flag, says):
+  _no_work(monkeypatch)
+  with pytest.raises(SystemExit) as e:
+    entry.main(["--workdir", str(tmp_path), flag] + _out(entry, tmp_path))
+  err = capsys.readouterr().err
+  assert e.value.code == 2 and says in err and "--help" in err
+
+
+@pytest.mark.parametrize("entry, work", [(online_eval, "run"), (online_long, "run"), (export, "export_workdir")])
+def test_the_score_settings_reach_the_work_as_evaluate_py_spells_them(tmp_path, monkeypatch, entry, work):
+  given = []
+
+  def record(*a, **kw):
+    given.append({k: v for k, v in kw.items() if k in anofdiff.SCORE_DEFAULTS})
+    raise _Stop
+
+  monkeypatch.setattr(entry, work, record)
+  for extra in ([], ["--config.eval.timesteps=(1,10,20)", "--config.eval.error=squared",
+                     "--config.eval.score_chunk=0"]):
+    with pytest.raises(_Stop):
+      entry.main(["--workdir", str(tmp_path)] + extra + _out(entry, tmp_path))
+  assert given == [{}, {"timesteps": (1, 10, 20), "error": "squared", "score_chunk": 0}]
 
 
 # 3. config
@@ -177,7 +221,7 @@ def test_down_dims_abc_on_the_command_line_is_a_config_error_not_a_jax_crash(tmp
 ])
 def test_a_bad_tuple_of_layer_sizes_is_a_config_error(tmp_path, monkeypatch, arg, key, value, says):
   monkeypatch.setattr(experiment.sources, "load_splits", lambda *a, **kw: pytest.fail("the config was not refused"))
-  cfg = placement.get_config(arg)
+  cfg = configs.get_config(arg, task="placement")
   cfg.unlock()
   cfg.model[key] = value
   with pytest.raises(config_validation.ConfigError, match=re.escape(says)):
@@ -295,7 +339,7 @@ def test_a_second_trainer_on_one_workdir_is_refused_naming_the_first(tmp_path, m
 
     monkeypatch.setattr(experiment.sources, "load_splits", loaded)
     with pytest.raises(workdir_lib.WorkdirError, match=says):
-      experiment.fit(placement.get_config("smoke"), str(wd), progress=False)
+      experiment.fit(configs.get_config("smoke", task="placement"), str(wd), progress=False)
     out = subprocess.run([sys.executable, "train.py", "--config", "configs/placement.py:smoke", f"--workdir={wd}"],
                          cwd=REPO, capture_output=True, text=True, timeout=300)
     assert out.returncode == 1 and f"train.py: {wd} is in use by process {proc.pid}" in out.stderr, out.stderr[-2000:]
@@ -375,7 +419,6 @@ def test_scoring_no_windows_gives_an_empty_result():
 
 def test_a_fitted_detector_scores_no_windows_as_an_empty_result():
   """scikit-learn refuses an empty batch; the detector answers N = 0 with [0] like the neural ones."""
-  from anofjax import detectors
   from anofjax.data import scaling
   from anofjax.methods import iforest
 
@@ -384,7 +427,8 @@ def test_a_fitted_detector_scores_no_windows_as_an_empty_result():
   scaler = scaling.fit_windows(w["force"], w["state"], w["cond"])
   scaled = {k: np.asarray(v) for k, v in scaling.apply_windows(scaler, w).items()}
   hp = dict(iforest.DEFAULTS)
-  det = detectors.FittedDetector("iforest", hp, iforest.fit(hp, scaled, 0), scaler)
+  det = detector.from_fitted("iforest", iforest.fit(hp, scaled, 0), scaler,
+                             {"config": {"data": {"window": 8}, "model": {"method": "iforest"}}})
   empty = {k: v[:0].astype(np.float32) for k, v in w.items()}
   assert det.score(empty, "default", None).shape == (0,)
   assert det.score({k: v.astype(np.float32) for k, v in w.items()}, "default", None).shape == (20,)
@@ -418,5 +462,5 @@ def test_nothing_is_left_in_a_workdir_a_run_created_before_it_failed(tmp_path, m
 
   monkeypatch.setattr(experiment.sources, "load_splits", broken)
   with pytest.raises(ValueError, match="bad recordings"):
-    experiment.fit(placement.get_config("smoke"), str(tmp_path / "wd"), progress=False)
+    experiment.fit(configs.get_config("smoke", task="placement"), str(tmp_path / "wd"), progress=False)
   assert not (tmp_path / "wd").exists()

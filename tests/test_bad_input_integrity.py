@@ -19,10 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, export, methods
+from anofjax import checkpoint, configs, export, methods
 from anofjax import train as train_lib
 from anofjax.data import scaling
-from configs import placement
 
 DIMS = {"force": 2, "state": 1, "cond": 1}
 GAIN = 1.2345
@@ -160,25 +159,24 @@ def test_exporting_a_fitted_iforest_is_refused_and_writes_nothing(tmp_path):
   """A fitted baseline's scorer calls scikit-learn through jax.pure_callback: export used to fail with
   jax's NotImplementedError "serialization of host_callbacks". Now a ValueError names the method, before
   the workdir's calibration is asked for and before any file is written."""
-  from anofjax import detectors, inference
+  from anofjax import detector, experiment
   from anofjax.data import windows
-  from configs import iforest as iforest_config
 
   rng = np.random.default_rng(0)
   n = 64
   train_w = windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
                             rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 0), np.float32),
                             np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
-  cfg = iforest_config.get_config("task=socket,smoke")
+  cfg = configs.get_config("method=iforest,smoke", task="socket")
   cfg.unlock()
   cfg.data.window = 8
   wd, out = str(tmp_path / "wd"), str(tmp_path / "iforest.anofjax")
-  detectors.fit(cfg, wd, {"train": train_w}, progress=False)
+  experiment.fit_on(cfg, wd, {"train": train_w}, progress=False)
   says = ("cannot export method 'iforest': its scorer runs numpy on the host (jax.pure_callback), which jax.export "
           "cannot serialise; export a JAX method such as anofdiff")
   with pytest.raises(ValueError, match=re.escape(f"{wd}: {says}")):
     export.export_workdir(wd, out)
-  s = inference.load(wd)  # the same refusal from the scorer itself, whatever calls export_scorer
+  s = detector.load(wd)  # the same refusal from the scorer itself, whatever calls export_scorer
   with pytest.raises(ValueError, match=re.escape(f"{out}: not written: {says}")):
     export.export_scorer(s.fn, s.params, 1, s.length, s.dims, out, {"threshold": 1.0, "method": "iforest"})
   assert sorted(os.listdir(tmp_path)) == ["wd"]
@@ -191,7 +189,7 @@ PLACEMENT_DIMS = {"force": 6, "state": 9, "cond": 0}
 
 
 def _config():
-  cfg = placement.get_config("smoke")
+  cfg = configs.get_config("smoke", task="placement")
   cfg.unlock()
   cfg.model.update(down_dims=(8, 16), time_embed_dim=16)
   cfg.train.update(steps=4, save_every=2)
@@ -282,7 +280,8 @@ def test_resume_sets_a_checkpoint_with_flipped_bytes_aside(trained, tmp_path):
   meta = checkpoint.restore(trained)["meta"]
   cfg = _config()
   with pytest.warns(UserWarning, match=r"step\(s\) \[4\] are damaged .*ChecksumError"):
-    mngr, resumed = checkpoint.resume(wd, cfg.train.save_every, _state_shapes(cfg), meta["config"])
+    mngr, resumed = checkpoint.resume(wd, cfg.train.save_every, _state_shapes(cfg),
+                                      lambda saved: train_lib.check_same_run(saved, meta, wd))
   mngr.close()
   assert int(resumed.step) == 2
   assert os.listdir(os.path.join(wd, "checkpoints-damaged")) == ["4"]

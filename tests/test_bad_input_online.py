@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import export, online, online_eval
+from anofjax import alarms, export, online, online_eval
 
 DIMS = {"force": 2, "state": 1, "cond": 1}
 GAIN = 1.2345  # a constant that appears once in the exported StableHLO
@@ -24,9 +24,9 @@ def _last_force_score(params, w, key):
   return jnp.abs(w["force"][:, -1, 0]) * params["gain"]
 
 
-def _detector(**kw):
-  return online.StreamingDetector(_last_force_score, {"gain": jnp.float32(1.0)}, length=4, dims=DIMS,
-                                  threshold=kw.pop("threshold", 5.0), **kw)
+def _scorer(**kw):
+  return online.StreamingScorer(_last_force_score, {"gain": jnp.float32(1.0)}, length=4, dims=DIMS,
+                                threshold=kw.pop("threshold", 5.0), **kw)
 
 
 def _sample(n: int, force: float = 1.0):
@@ -51,10 +51,10 @@ def _rewrite(path: str, members: dict) -> None:
 def test_nan_calibration_scores_are_refused_saying_where():
   """NaN/inf calibration scores (tau would be NaN: no alarm, ever) -> ValueError: how many, where, why."""
   runs = [np.array([1.0, 2.0, 3.0]), np.array([1.0, np.nan, np.inf, 2.0])]
-  for rule in ("max", "mean_std", "quantile"):
+  for fit in ("max", "mean_std", "quantile"):
     with pytest.raises(ValueError, match=r"2 of 7 calibration scores are not finite: run 1 at position\(s\) \[1, 2\]"
                                          r".*NaN/inf"):
-      online.calibrate(runs, rule)
+      alarms.fit_threshold(runs, fit)
 
 
 def test_a_nan_score_after_the_not_ready_prefix_is_refused_not_filtered():
@@ -73,10 +73,10 @@ def test_a_nonfinite_test_score_counts_as_an_alarm():
   label = np.r_[np.zeros(6, bool), np.ones(4, bool)]
   anomalous = np.r_[np.full(3, np.nan), np.zeros(4), np.inf, 0.0, 0.0]  # inf at the step after the onset
   normal = np.r_[np.full(3, np.nan), np.zeros(2), np.nan, np.zeros(4)]
-  r = online_eval.evaluate_online([anomalous, normal], [label, np.zeros(10, bool)], {"max": 1.0}, rate_hz=100,
-                                  length=4)["max"]
-  assert r["detected_fraction"] == 1.0 and r["delay_median_s"] == pytest.approx(0.01)
-  assert r["false_alarms_per_normal_episode"] == 1.0
+  r = online_eval.outcomes(alarms.Rule("threshold", 1.0), [anomalous, normal], [label, np.zeros(10, bool)],
+                           rate_hz=100, not_ready=3)
+  assert r["detected_fraction"] == 1.0 and r["median_delay_s"] == pytest.approx(0.01)
+  assert r["false_alarms_per_normal_run"] == 1.0
 
 
 # 2. a dead sensor
@@ -85,7 +85,7 @@ def test_a_nonfinite_test_score_counts_as_an_alarm():
 @pytest.mark.parametrize("policy", ["skip", "hold"])
 def test_dead_sensor_raises_the_streams_alarm(policy):
   """Stream 0's sensor dies (300 NaN in a row) under skip/hold -> after max_bad=10 it is "stale" and alarms."""
-  det = _detector(n_streams=2, bad_sample=policy)
+  det = _scorer(n_streams=2, bad_sample=policy)
   for _ in range(4):
     det.feed(*_sample(2))
   outs = [det.feed([[np.nan, 0.0], [1.0, 0.0]], np.zeros((2, 1)), np.zeros((2, 1))) for _ in range(300)]
@@ -102,7 +102,7 @@ def test_dead_sensor_raises_the_streams_alarm(policy):
 
 def test_a_short_dropout_is_bridged_and_reported_as_holding():
   """A few NaN samples (at most max_bad) under hold -> no alarm, but health says "holding" and bad_run counts them."""
-  det = _detector(bad_sample="hold", max_bad=3)
+  det = _scorer(bad_sample="hold", max_bad=3)
   for _ in range(4):
     det.feed(*_sample(1))
   outs = [det.feed([[np.nan, 0.0]], [[0.0]], [[0.0]]) for _ in range(3)]
@@ -113,7 +113,7 @@ def test_a_short_dropout_is_bridged_and_reported_as_holding():
 
 def test_a_sensor_dead_from_the_start_alarms_before_any_window_is_ready():
   """The sensor never delivers a good sample (skip) -> no window is ever ready, yet the stream alarms once stale."""
-  det = _detector(bad_sample="skip", max_bad=2)
+  det = _scorer(bad_sample="skip", max_bad=2)
   outs = [det.feed([[np.nan, 0.0]], [[0.0]], [[0.0]]) for _ in range(3)]
   assert not any(o["ready"][0] for o in outs)
   assert [o["alarm"][0] for o in outs] == [False, False, True] and outs[-1]["health"][0] == "stale"
@@ -122,7 +122,7 @@ def test_a_sensor_dead_from_the_start_alarms_before_any_window_is_ready():
 def test_a_negative_max_bad_is_refused():
   """max_bad=-1 -> ValueError."""
   with pytest.raises(ValueError, match="max_bad must be >= 0"):
-    _detector(bad_sample="skip", max_bad=-1)
+    _scorer(bad_sample="skip", max_bad=-1)
 
 
 # 3. timestamps
@@ -131,7 +131,7 @@ def test_a_negative_max_bad_is_refused():
 @pytest.mark.parametrize("policy", online.POLICIES)
 def test_time_going_backwards_is_refused(policy):
   """A stream's clock goes back or stands still -> ValueError naming stream and times, under every policy."""
-  det = _detector(n_streams=2, bad_sample=policy)
+  det = _scorer(n_streams=2, bad_sample=policy)
   det.feed(*_sample(2), t=[1.0, 1.0])
   with pytest.raises(ValueError, match=r"do not increase on stream\(s\) \[1\]: \[1\.0\] s, then \[0\.5\] s"):
     det.feed(*_sample(2), t=[1.01, 0.5])
@@ -144,7 +144,7 @@ def test_time_going_backwards_is_refused(policy):
 @pytest.mark.parametrize("policy", online.POLICIES)
 def test_a_nan_timestamp_is_refused_and_does_not_hide_the_next_gap(policy):
   """A NaN timestamp -> ValueError naming the stream, under every policy; the 100 s gap that follows is still a gap."""
-  det = _detector(bad_sample=policy, max_gap_s=0.05)
+  det = _scorer(bad_sample=policy, max_gap_s=0.05)
   det.feed(*_sample(1), t=[0.0])
   with pytest.raises(ValueError, match=r"not finite on stream\(s\) \[0\]: \[nan\]"):
     det.feed(*_sample(1), t=[np.nan])
@@ -162,7 +162,7 @@ def test_a_nan_timestamp_is_refused_and_does_not_hide_the_next_gap(policy):
 @pytest.mark.parametrize("role", ["force", "state", "cond"])
 def test_a_transposed_sample_is_refused_with_expected_and_received_shape(role):
   """force/state/cond given as [channels, streams] -> ValueError with the received and the expected shape."""
-  det = _detector(n_streams=3)
+  det = _scorer(n_streams=3)
   f, s, c = _sample(3)
   arg = {"force": f, "state": s, "cond": c}
   arg[role] = arg[role].T
@@ -175,19 +175,19 @@ def test_a_transposed_sample_is_refused_with_expected_and_received_shape(role):
 def test_a_sample_flattened_across_streams_is_refused():
   """Force of 3 streams passed flat, [S * Df] -> ValueError: only a single stream may drop the stream axis."""
   with pytest.raises(ValueError, match=re.escape("force sample has shape (6,); expected (3, 2)")):
-    _detector(n_streams=3).feed(np.zeros(6), np.zeros((3, 1)), np.zeros((3, 1)))
+    _scorer(n_streams=3).feed(np.zeros(6), np.zeros((3, 1)), np.zeros((3, 1)))
 
 
 def test_timestamps_of_the_wrong_shape_are_refused():
   """Timestamps [1, S] for S = 2 streams -> ValueError with the received and the expected shape."""
   with pytest.raises(ValueError, match=re.escape("t has shape (1, 2); expected (2,) = [streams]")):
-    _detector(n_streams=2).feed(*_sample(2), t=[[0.0, 0.0]])
+    _scorer(n_streams=2).feed(*_sample(2), t=[[0.0, 0.0]])
 
 
 def test_zero_streams_is_refused():
   """n_streams=0 -> ValueError."""
   with pytest.raises(ValueError, match="n_streams must be >= 1"):
-    _detector(n_streams=0)
+    _scorer(n_streams=0)
 
 
 # 5. export
@@ -267,8 +267,8 @@ def test_online_eval_with_zero_runs_is_refused_naming_the_flag(tmp_path, capsys)
     online_eval.main(["--workdir", str(tmp_path), "--runs", "0"])
   assert e.value.code == 2 and "flag --runs=0: 0 is not a positive integer" in capsys.readouterr().err
   with pytest.raises(SystemExit) as e:
-    online_eval.main(["--workdir", str(tmp_path), "--error=mse"])
-  assert e.value.code == 2 and "flag --error=mse: value should be one of <squared|norm>" in capsys.readouterr().err
+    online_eval.main(["--workdir", str(tmp_path), "--config.eval.error=mse"])
+  assert e.value.code == 2 and "flag --config.eval.error=mse: must be 'squared' or 'norm'" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------------ the scorer

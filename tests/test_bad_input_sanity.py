@@ -13,10 +13,9 @@ import shutil
 import numpy as np
 import pytest
 
-from anofjax import compare, sources
+from anofjax import checkpoint, compare, configs, entries, sources, staleness
 from anofjax.data import csv_source, scaling
 from anofjax.range_metrics import range_auc, vus
-from configs import csv as csv_config
 
 HEADER = ["time", "fx", "fy", "fz", "tx", "ty", "tz", "label"]
 N = 40  # rows per file
@@ -50,7 +49,7 @@ def _layout(root, time_scale=1.0):
 
 
 def _config(root, **data):
-  cfg = csv_config.get_config()
+  cfg = configs.get_config(task="csv")
   cfg.data.root, cfg.data.window = str(root), L
   cfg.data.update(data)
   return cfg
@@ -176,7 +175,7 @@ def test_compare_refuses_a_finished_workdir_whose_files_were_replaced_and_reuses
   run = lambda r: compare.run_one("iforest", "csv", 0, "", wd, False, shared=_config(r))
   rows = run(root)
   cell = os.path.join(wd, "iforest", "csv", "seed0")
-  record = json.load(open(os.path.join(cell, compare.DATA_RECORD)))
+  record = json.load(open(os.path.join(cell, staleness.DATA_RECORD)))
   assert sorted(record["files"])[:2] == ["calibration/ep00.csv", "test/ep00.csv"]  # relative to the root
   assert record["files"]["test/ep01.csv"]["bytes"] == os.path.getsize(f"{root}/test/ep01.csv")
 
@@ -186,7 +185,7 @@ def test_compare_refuses_a_finished_workdir_whose_files_were_replaced_and_reuses
   monkeypatch.setattr(experiment, "train_and_evaluate", refit)
   kept = open(f"{root}/test/ep01.csv", "rb").read()
   _write(f"{root}/test/ep01.csv", _rows(seed=99, anomaly=True))  # replaced under the same path
-  with pytest.raises(compare.DataChangedError,
+  with pytest.raises(checkpoint.DataChangedError,
                      match=r"seed0 was fitted on other data than .*/a holds now \(test/ep01\.csv: replaced "
                            r"\(\d+ -> \d+ bytes, sha256 [0-9a-f]{8}\.\. -> [0-9a-f]{8}\.\.\)\).*Use a fresh "
                            r"--workdir, delete .*seed0 to fit it on these data, or restore the files"):
@@ -197,31 +196,57 @@ def test_compare_refuses_a_finished_workdir_whose_files_were_replaced_and_reuses
   shutil.move(root, moved)
   assert run(moved) == rows  # the same files under another path: reused, not fitted again
   _write(f"{moved}/train/ep02.csv", _rows(seed=98))
-  with pytest.raises(compare.DataChangedError, match=r"/b holds now \(train/ep02\.csv: new\)"):
+  with pytest.raises(checkpoint.DataChangedError, match=r"/b holds now \(train/ep02\.csv: new\)"):
     run(moved)
   monkeypatch.undo()
   shutil.rmtree(cell)
   fresh = run(moved)  # a fresh cell fits on the new files
   assert [r["scorer"] for r in fresh] == [r["scorer"] for r in rows]
-  assert "train/ep02.csv" in json.load(open(os.path.join(cell, compare.DATA_RECORD)))["files"]
+  assert "train/ep02.csv" in json.load(open(os.path.join(cell, staleness.DATA_RECORD)))["files"]
 
 
 def test_the_fingerprint_of_simulated_data_is_its_generation_and_a_legacy_cell_is_recorded(tmp_path, capsys):
   """The simulator's data follow from their parameters (cached, regenerated alike): no file is read to
   fingerprint them. A cell fitted before fingerprints existed is taken as it is, said so, and recorded."""
-  cfg = compare.get_config("iforest", "socket", "smoke")
+  cfg = entries.get_config("iforest", "socket", "smoke")
   fp = sources.fingerprint(cfg.data)
   assert fp == dict(source="sim", generation=dict(task="socket", seed=0, episodes=fp["generation"]["episodes"],
                                                   sim_version=cfg.data.sim_version, sim_noise=1.0))
-  other = compare.get_config("iforest", "socket", "smoke")
+  other = entries.get_config("iforest", "socket", "smoke")
   other.unlock()
   other.data.seed = 1
   assert sources.changes(fp, sources.fingerprint(other.data)) == ["seed: 0 -> 1"]
   cell = tmp_path / "iforest" / "socket" / "seed0"
   cell.mkdir(parents=True)
   json.dump({"rows": []}, open(cell / "eval.json", "w"))
-  assert compare.check_data(str(cell), cfg.data) is None
+  assert staleness.check_data(str(cell), cfg.data) is None
   assert "no record of the data it was fitted on" in capsys.readouterr().err
-  assert json.load(open(cell / compare.DATA_RECORD)) == fp
-  with pytest.raises(compare.DataChangedError, match=r"seed: 0 -> 1"):
-    compare.check_data(str(cell), other.data)
+  assert json.load(open(cell / staleness.DATA_RECORD)) == fp
+  with pytest.raises(checkpoint.DataChangedError, match=r"seed: 0 -> 1"):
+    staleness.check_data(str(cell), other.data)
+
+
+# --- 6. a run's identity: what defines its parameters, not where its data lie -----------------------
+
+
+@pytest.mark.parametrize("method", ["conv_ae", "iforest"])
+def test_a_moved_data_folder_resumes_and_evaluates_and_replaced_files_are_refused(tmp_path, method):
+  """data.root is where the files are, not what they are: the same files elsewhere resume training and
+  evaluate to the same eval.json; a replaced file is a DataChangedError naming it."""
+  from anofjax import experiment
+
+  root, wd = _layout(tmp_path / "a"), str(tmp_path / "wd")
+  cfg = configs.get_config(f"method={method},smoke", task="csv")
+  cfg.data.root, cfg.data.window = root, L
+  cfg.train.steps, cfg.train.batch_size, cfg.train.warmup_steps = 4, 8, 1
+  first = experiment.train_and_evaluate(cfg, wd, progress=False)
+  moved = str(tmp_path / "b")
+  shutil.move(root, moved)
+  cfg.data.root = moved
+  assert experiment.train_and_evaluate(cfg, wd, progress=False) == first  # resumed: nothing left to train
+  assert experiment.evaluate(cfg, wd, progress=False) == first
+  _write(f"{moved}/train/ep01.csv", _rows(seed=99))
+  with pytest.raises(checkpoint.DataChangedError, match=r"wd was fitted on other data .*train/ep01\.csv: replaced"):
+    experiment.evaluate(cfg, wd, progress=False)
+  with pytest.raises(checkpoint.DataChangedError, match=r"train/ep01\.csv: replaced"):
+    experiment.train_and_evaluate(cfg, wd, progress=False)

@@ -16,16 +16,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, detectors, experiment
+from anofjax import checkpoint, configs, experiment
 from anofjax import train as train_lib
 from anofjax import sources
-from configs import placement
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _config(**train):
-  cfg = placement.get_config("smoke")
+  cfg = configs.get_config("smoke", task="placement")
   cfg.unlock()
   cfg.train.update(dict(dict(steps=20, save_every=10, log_every=10), **train))
   return cfg
@@ -60,7 +59,7 @@ def _copy(src, dst) -> str:
     ("train.learning_rate", -1e-3, "config.train.learning_rate = -0.001: must be > 0"),
     ("eval.timesteps", (0, 10), "config.eval.timesteps = (0, 10): must be a non-empty tuple of integers in 1..100"),
     ("eval.error", "mse", "config.eval.error = 'mse': must be 'squared' or 'norm' (the paper's)"),
-    ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'joint', 'all')"),
+    ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'force_state_cond', 'force_state')"),
     ("data.sim_version", 3, "config.data.sim_version = 3: the simulation has versions 1, 2 (the latest: 2)"),
     ("data.sim_noise", 0.0, "config.data.sim_noise = 0.0: must be > 0"),
     ("data.state_scaling", "rank", "config.data.state_scaling = 'rank': must be one of ('minmax', 'quantile')"),
@@ -150,7 +149,7 @@ def test_evaluate_on_a_workdir_without_checkpoints_creates_nothing(tmp_path):
   wd = tmp_path / "empty"
   wd.mkdir()
   with pytest.raises(FileNotFoundError, match="holds no checkpoints/ folder: no checkpoint to restore; train first"):
-    detectors.restore(_config(), str(wd))
+    experiment.restore(_config(), str(wd))
   assert list(wd.iterdir()) == []
   with pytest.raises(FileNotFoundError, match="does not exist"):
     checkpoint.restore(str(tmp_path / "missing"))
@@ -189,7 +188,7 @@ def test_vae_scores_stay_finite_far_outside_the_training_range():
   from anofjax.methods import _layers
 
   dims = {"force": 6, "state": 3, "cond": 0}
-  model = methods.build("vae", dict(methods.module("vae").DEFAULTS), dims, 16)
+  model = methods.build("vae", dict(methods.get("vae").defaults), dims, 16)
   params = model.init(jax.random.PRNGKey(0))
   far = {"force": jnp.full((2, 16, 6), -1e4), "state": jnp.full((2, 16, 3), 3e3), "cond": jnp.zeros((2, 0))}
   for name, score in model.scorers.items():

@@ -1,15 +1,24 @@
 """The comparison command: every method through one interface, mean ± std tables, speed table."""
 
 import csv
+import importlib.util
 import json
 import os
 
 import numpy as np
 import pytest
 
-from anofjax import compare, detectors
+from anofjax import checkpoint, compare, configs, entries, experiment
 from anofjax.methods import anofdiff
-from configs import iforest as iforest_config
+
+
+def _bench_speed():
+  """bench/speed.py, the speed table's script (bench/ is not a package)."""
+  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench", "speed.py")
+  spec = importlib.util.spec_from_file_location("bench_speed", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
 
 
 def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
@@ -19,20 +28,20 @@ def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):
   mk = lambda n: windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
                                  rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 0), np.float32),
                                  np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
-  cfg = iforest_config.get_config("task=socket,smoke")
-  det = detectors.fit(cfg, str(tmp_path), {"train": mk(200)}, progress=False)
+  cfg = configs.get_config("method=iforest,smoke", task="socket")
+  det = experiment.fit_on(cfg, str(tmp_path), {"train": mk(200)}, progress=False)
   test = mk(20)
   w = {"force": test.force.copy(), "state": test.state, "cond": test.cond}
   w["force"][10:] += 6.0  # far outside the training distribution
   s = det.score(w, "default", None)
-  again = detectors.restore(cfg, str(tmp_path)).score(w, "default", None)
+  again = experiment.restore(cfg, str(tmp_path)).score(w, "default", None)
   np.testing.assert_array_equal(s, again)
   assert s[10:].min() > s[:10].max()
-  other = iforest_config.get_config("task=socket,smoke")
+  other = configs.get_config("method=iforest,smoke", task="socket")
   other.unlock()
   other.model.n_estimators = 7
   with pytest.raises(ValueError, match="another config"):
-    detectors.restore(other, str(tmp_path))
+    experiment.restore(other, str(tmp_path))
 
 
 def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatch, capsys):
@@ -47,7 +56,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   assert [line.split(" | ")[0] for line in md.splitlines()[2:4]] == ["| iForest", "| AnoF-Diff"]
   assert "±" in md and "**" in md  # two seeds give a std; the best of each column is bold
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
-  assert len([r for r in rows if r["metric"] in compare.METRICS]) == 2 * 3  # 2 table rows x 3 metrics, one task
+  assert len([r for r in rows if r["metric"] in entries.METRICS]) == 2 * 3  # 2 table rows x 3 metrics, one task
   assert {r["metric"] for r in rows} >= {"AUPRC", "F1_q99", "VUS_ROC", "VUS_PR", "event_recall"}
   seeds = {r["method"]: int(r["seeds"]) for r in rows}
   assert seeds == {"iForest": 1, "AnoF-Diff": 2}
@@ -57,6 +66,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   a = [r for r in results if r["method"] == "AnoF-Diff" and r["scorer"] == "parallel"]
   mean = float(np.mean([r["AUROC"] for r in a]))
   assert any(abs(float(r["mean"]) - mean) < 1e-9 for r in rows if r["method"] == "AnoF-Diff" and r["metric"] == "AUROC")
+  _bench_speed().main(["--out", out, "--workdir", wd, "--variant=smoke"] + sets)
   speed = json.load(open(f"{out}/speed.json"))
   timed = {r["method"]: r["seconds_per_batch"] for r in speed["rows"]}
   assert set(timed) == {"AnoF-Diff (iterative)", "AnoF-Diff (parallel)"} and "cores" in speed["machine"]
@@ -78,7 +88,7 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   before = {r["scorer"]: r["AUROC"] for r in json.load(open(f"{cell}/eval.json"))["rows"]}
   trained = open(f"{cell}/metrics.jsonl").read()
   again = ["--out", out, "--workdir", wd, "--tasks=placement", "--methods=iforest,anofdiff", "--seeds=0",
-           "--variant=smoke", "--noprogress", "--nospeed", "--config.eval.timesteps=(1,10)"] + sets
+           "--variant=smoke", "--noprogress", "--config.eval.timesteps=(1,10)"] + sets
   capsys.readouterr()
   compare.main(again + ["--finished_only"])
   default = list(anofdiff.SCORE_DEFAULTS["timesteps"])
@@ -103,20 +113,22 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
 
 
 def test_the_two_ablations_are_entries_named_by_what_they_diffuse(tmp_path):
-  """"ablation" is the paper's ("joint"), "ablation_nocond" the one without c ("all"), just after it. A finished
-  "all" run whose eval.json says "Diffusion ablation" (its name before "joint") is tabulated under its name
-  now; in the "ablation" cell it is another config, refused."""
+  """"ablation" is the paper's ("force_state_cond"), "ablation_nocond" the one without c ("force_state"), just
+  after it. A finished run without c, written when that value was "all" and its eval.json said "Diffusion
+  ablation", is tabulated under its name now; in the "ablation" cell it is another config, refused."""
   from anofjax import checkpoint
 
-  keys = list(compare.ENTRIES)
+  keys = list(entries.ENTRIES)
   assert keys[keys.index("ablation") + 1] == "ablation_nocond"
-  assert compare.get_config("ablation", "socket").model.diffuse == "joint"
-  assert compare.get_config("ablation_nocond", "socket").model.diffuse == "all"
+  assert entries.get_config("ablation", "socket").model.diffuse == "force_state_cond"
+  assert entries.get_config("ablation_nocond", "socket").model.diffuse == "force_state"
   dims = {"force": 6, "state": 9, "cond": 9}
   names = {d: anofdiff.build(dict(anofdiff.DEFAULTS, diffuse=d), dims, 32, anofdiff.SCORE_DEFAULTS).name
-           for d in ("force", "joint", "all")}
-  assert names == {"force": "AnoF-Diff", "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
-  saved = json.loads(compare.get_config("ablation_nocond", "socket", "smoke").to_json())
+           for d in ("force", "force_state_cond", "force_state")}
+  assert names == {"force": "AnoF-Diff", "force_state_cond": "Diffusion ablation",
+                   "force_state": "Diffusion ablation (no c)"}
+  saved = json.loads(entries.get_config("ablation_nocond", "socket", "smoke").to_json())
+  saved["model"]["diffuse"] = "all"  # its name then
   for entry in ("ablation_nocond", "ablation"):
     cell = tmp_path / entry / "socket" / "seed0"
     cell.mkdir(parents=True)
@@ -126,20 +138,21 @@ def test_the_two_ablations_are_entries_named_by_what_they_diffuse(tmp_path):
   rows = compare.run_one("ablation_nocond", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
   assert [r["method"] for r in rows] == ["Diffusion ablation (no c)"]
   tagged = [dict(r, seed=0, entry="ablation_nocond", default=True) for r in rows]
-  assert compare.aggregate(tagged) == {}  # a variant: never a row of the ranking table
-  assert list(compare.aggregate(tagged, "variants")) == ["Diffusion ablation (no c) (parallel)"]
-  with pytest.raises(checkpoint.ConfigMismatchError, match="model.diffuse: checkpoint has 'all', config has 'joint'"):
+  assert entries.aggregate(tagged) == {}  # a variant: never a row of the ranking table
+  assert list(entries.aggregate(tagged, "variants")) == ["Diffusion ablation (no c) (parallel)"]
+  with pytest.raises(checkpoint.ConfigMismatchError, match="model.diffuse: checkpoint has 'force_state', config has "
+                                                       "'force_state_cond'"):
     compare.run_one("ablation", "socket", 0, "smoke", str(tmp_path), False, finished_only=True)
 
 
 @pytest.mark.parametrize("method", ["conv_ae", "lstm_ae", "vae", "conv_vae", "lstm_vae", "anomaly_transformer",
                                     "imdiffusion"])
 def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
-  """configs/<method>.py:task=TASK,smoke -> the trainer's Model: a finite loss, then two resumable steps."""
+  """configs/TASK.py:method=<method>,smoke -> the trainer's Model: a finite loss, then two resumable steps."""
   from anofjax import train as train_lib
   from anofjax.data import windows
 
-  cfg = compare.get_config(method, "socket", "smoke")
+  cfg = entries.get_config(method, "socket", "smoke")
   cfg.unlock()
   cfg.data.window, cfg.train.steps, cfg.train.save_every, cfg.train.batch_size = 16, 2, 2, 4
   cfg.lock()
@@ -150,7 +163,7 @@ def test_every_baseline_config_builds_through_the_trainer(method, tmp_path):
                       np.zeros(n, np.int64))
   model, state, scaler = train_lib.train(cfg, str(tmp_path), {"train": w}, progress=False)
   assert int(state.step) == 2 and model.recipe["method"] == method
-  det = detectors.restore(cfg, str(tmp_path))
+  det = experiment.restore(cfg, str(tmp_path))
   s = det.score({"force": w.force, "state": w.state, "cond": w.cond}, det.scorers[0], __import__("jax").random.PRNGKey(0), 8)
   assert s.shape == (n,) and np.isfinite(s).all()
 
@@ -167,7 +180,7 @@ def test_comparison_runs_on_a_csv_layout_with_peers_and_every_metric(tmp_path, m
   args = ["--config=configs/csv.py:smoke", "--config.data.window=16", "--config.data.columns.state=('px',)",
           "--config.data.columns.quaternions=(('qx','qy','qz','qw'),)", "--config.train.steps=40",
           "--config.eval.iterative=False", "--methods=iforest,knn_stats,ecod_flat,anofdiff", "--seeds=0",
-          "--variant=smoke", "--noprogress", "--nospeed", f"--workdir={wd}"]
+          "--variant=smoke", "--noprogress", f"--workdir={wd}"]
   compare.main(args + [f"--out={out}", f"--config.data.root={root}"])
   rows = list(csv.DictReader(open(f"{out}/comparison.csv")))
   assert {r["task"] for r in rows} == {"csv"}

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
+from anofjax import configs
 from anofjax.data import csv_source
-from configs import csv as csv_config
 
 HEADER = ["time", "fx", "fy", "fz", "tx", "ty", "tz", "px", "qx", "qy", "qz", "qw", "label"]
 
@@ -47,7 +47,7 @@ def _layout(root, n_train=6, n_cal=3, n_test_normal=3, n_test_anom=3, seed=0, va
 
 
 def _config(root, window=16):
-  cfg = csv_config.get_config()
+  cfg = configs.get_config(task="csv")
   cfg.data.root, cfg.data.window = str(root), window
   cfg.data.columns.state, cfg.data.columns.quaternions = ("px",), (("qx", "qy", "qz", "qw"),)
   return cfg

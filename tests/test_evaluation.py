@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from anofjax import evaluation, metrics
+from anofjax import configs, evaluation, metrics
 from anofjax.data import windows
-from configs import placement as placement_config
 
 
 def test_quantile_threshold_is_the_calibration_quantile():
@@ -48,7 +47,7 @@ def test_a_chain_scorer_sees_a_fixed_subset_of_chain_windows(chain_windows, expe
   rng = np.random.default_rng(0)
   splits = {"calibration": _split(rng, 40), "test": _split(rng, 60, anomalous=True)}
   splits["test_kind"] = np.where(splits["test"].label == 1, "bump", "normal")
-  cfg = placement_config.get_config("smoke")
+  cfg = configs.get_config("smoke", task="placement")
   cfg.unlock()
   cfg.eval.chain_windows = chain_windows
   rows = {r["scorer"]: r for r in evaluation.evaluate(cfg, _Fake(), splits, progress=False)}

@@ -14,13 +14,13 @@ LAYERS = [
     ("simulator", ("anofjax.sim",)),
     ("sources", ("anofjax.sources",)),
     ("model core", ("anofjax.schedule", "anofjax.unet", "anofjax.diffusion")),
-    ("scoring", ("anofjax.scoring", "anofjax.alarms")),
-    ("methods", ("anofjax.methods",)),
-    ("inference", ("anofjax.checkpoint", "anofjax.inference")),
-    ("experiment", ("anofjax.train", "anofjax.sharding", "anofjax.detectors", "anofjax.evaluation",
-                    "anofjax.metrics", "anofjax.range_metrics", "anofjax.config_validation", "anofjax.experiment",
-                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay", "anofjax.compare",
-                    "anofjax.selection", "anofjax.workdir")),
+    ("scoring", ("anofjax.scoring", "anofjax.sharding", "anofjax.alarms")),
+    ("methods", ("anofjax.methods", "anofjax.configs")),
+    ("inference", ("anofjax.checkpoint", "anofjax.migrate", "anofjax.detector")),
+    ("experiment", ("anofjax.train", "anofjax.evaluation", "anofjax.metrics", "anofjax.range_metrics",
+                    "anofjax.config_validation", "anofjax.workdir", "anofjax.experiment", "anofjax.selection",
+                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay",
+                    "anofjax.entries", "anofjax.compare", "anofjax.staleness", "anofjax.report")),
 ]
 
 

@@ -31,14 +31,14 @@ def toy():
 def fitted(request, toy):
   train, _, _ = toy
   key = request.param
-  model = methods.build(key, methods.module(key).SMOKE, methods.base.dims_of(train), LENGTH)
+  model = methods.build(key, methods.get(key).smoke, methods.base.dims_of(train), LENGTH)
   return key, model, testing.fit(model, train, steps=STEPS, lr=3e-3)
 
 
 def test_name_and_spec(fitted, toy):
   key, model, _ = fitted
-  assert model.name == NAMES[key] == methods.module(key).NAME
-  assert model.recipe == dict(method=key, hp=dict(methods.module(key).DEFAULTS, **methods.module(key).SMOKE),
+  assert model.name == NAMES[key] == methods.get(key).name
+  assert model.recipe == dict(method=key, hp=dict(methods.get(key).defaults, **methods.get(key).smoke),
                             dims=methods.base.dims_of(toy[0]), length=LENGTH)
 
 
@@ -100,7 +100,7 @@ def test_conv_length_must_divide(key):
 
 def test_vae_scores_use_the_key(toy):
   """The reconstruction probability is a Monte-Carlo average: another key gives (slightly) other scores."""
-  model = methods.build("vae", methods.module("vae").SMOKE, methods.base.dims_of(toy[0]), LENGTH)
+  model = methods.build("vae", methods.get("vae").smoke, methods.base.dims_of(toy[0]), LENGTH)
   params = model.init(jax.random.PRNGKey(0))
   f = jax.jit(model.scorers["nll"])
   a, b = f(params, toy[1], jax.random.PRNGKey(0)), f(params, toy[1], jax.random.PRNGKey(1))

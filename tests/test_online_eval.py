@@ -7,11 +7,12 @@ import json
 import jax
 import numpy as np
 import pytest
+from conftest import compiles
 
-from anofjax import diffusion, export, inference, online, online_eval, scoring
+from anofjax import detector, diffusion, export, online, online_eval, scoring
 
 
-def _stream(det: online.StreamingDetector, ep: dict) -> np.ndarray:
+def _stream(det: online.StreamingScorer, ep: dict) -> np.ndarray:
   det.reset()
   out = np.full(len(ep["force"]), np.nan)
   for i in range(len(ep["force"])):
@@ -35,7 +36,7 @@ def _tiny(length=8):
 def test_rolling_k_streamed_equals_the_mean_of_the_last_k_terms_computed_offline():
   spec, dims, params, ep = _tiny()
   term = scoring.make_rolling_term_fn(spec, (1, 10, 20, 30))
-  det = online.StreamingDetector(term, params, 8, dims, threshold=1.0, seed=5, rolling_k=4)
+  det = online.StreamingScorer(term, params, 8, dims, threshold=1.0, seed=5, rolling_k=4)
   streamed = _stream(det, ep)
   scorer = online_eval.make_episode_scorer(term, rolling=True)
   terms = np.array([float(term(params, {"force": ep["force"][None, e - 7:e + 1], "state": ep["state"][None, e - 7:e + 1],
@@ -45,15 +46,15 @@ def test_rolling_k_streamed_equals_the_mean_of_the_last_k_terms_computed_offline
   assert np.isnan(streamed[:10]).all() and np.isnan(offline[:10]).all()  # L - 1 + K - 1 steps not ready
   np.testing.assert_allclose(offline[10:], [terms[i - 3:i + 1].mean() for i in range(3, 23)], rtol=1e-5)
   np.testing.assert_allclose(streamed, offline, rtol=1e-5, atol=1e-7)
-  assert det._step._cache_size() == 1  # j = i mod K is traced: one compiled step
+  assert compiles(det._step) == 1  # j = i mod K is traced: one compiled step
 
 
 def test_rolling_k_of_one_level_is_the_full_score_of_that_level():
   spec, dims, params, ep = _tiny()
-  full = _stream(online.StreamingDetector(scoring.make_parallel_score_fn(spec, (10,)), params, 8, dims,
-                                          threshold=1.0, seed=2), ep)
-  rolling = _stream(online.StreamingDetector(scoring.make_rolling_term_fn(spec, (10,)), params, 8, dims,
-                                             threshold=1.0, seed=2, rolling_k=1), ep)
+  full = _stream(online.StreamingScorer(scoring.make_parallel_score_fn(spec, (10,)), params, 8, dims,
+                                        threshold=1.0, seed=2), ep)
+  rolling = _stream(online.StreamingScorer(scoring.make_rolling_term_fn(spec, (10,)), params, 8, dims,
+                                           threshold=1.0, seed=2, rolling_k=1), ep)
   np.testing.assert_allclose(rolling, full, rtol=1e-6)
 
 
@@ -66,7 +67,7 @@ def test_batched_episode_scores_equal_the_streamed_scores():
   rng = np.random.default_rng(1)
   ep = {"force": rng.uniform(-1, 1, (30, 2)).astype(np.float32), "state": rng.uniform(-1, 1, (30, 3)).astype(np.float32),
         "cond": np.repeat(rng.uniform(-1, 1, (1, 1)), 30, 0).astype(np.float32)}
-  streamed = _stream(online.StreamingDetector(fn, params, 8, dims, threshold=1.0, seed=5), ep)
+  streamed = _stream(online.StreamingScorer(fn, params, 8, dims, threshold=1.0, seed=5), ep)
   batched = online_eval.episode_scores(online_eval.make_episode_scorer(fn), params, ep, 8, jax.random.PRNGKey(5),
                                        batch=16)  # 23 windows: a full batch and a padded one
   assert np.isnan(batched[:7]).all() and np.isfinite(batched[7:]).all()
@@ -80,10 +81,9 @@ def test_batched_episode_scores_equal_the_streamed_scores():
 def calibrated(tmp_path_factory):
   """A small AnoF-Diff on simulated placement (24 training episodes, 800 steps: the 6 episodes of
   :smoke leave normal scores too close to the max-of-3 threshold), calibrated by the paper's rule."""
-  from anofjax import experiment
-  from configs import placement as placement_config
+  from anofjax import configs, experiment
 
-  cfg = placement_config.get_config("smoke")
+  cfg = configs.get_config("smoke", task="placement")
   cfg.data.episodes.train = (24, 0)
   cfg.train.steps, cfg.train.save_every = 800, 800
   cfg.eval.iterative = False
@@ -91,7 +91,7 @@ def calibrated(tmp_path_factory):
   with pytest.MonkeyPatch.context() as mp:  # module fixtures precede the per-test cache fixture
     mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
     experiment.train_and_evaluate(cfg, workdir, progress=False)
-    result = online_eval.run(workdir, runs=3, rule="max", progress=False)
+    result = online_eval.run(workdir, runs=3, threshold_fit="max", progress=False)
   return cfg, workdir, result
 
 
@@ -106,7 +106,7 @@ def test_online_json_holds_the_calibrated_threshold_and_metrics(calibrated):
   assert rules["max"]["threshold"] > rules["mean_std"]["threshold"]
   n_anom, n_norm = cfg.data.episodes["test"][1], cfg.data.episodes["test"][0]
   for r in rules.values():
-    assert r["n_anomalous"] == n_anom and r["n_normal"] == n_norm
+    assert r["anomalous"] == n_anom and r["normal_runs"] == n_norm
     assert 0.0 <= r["detected_fraction"] <= 1.0
   assert online_eval.load_threshold(workdir)["threshold"] == on_disk["threshold"]
 
@@ -118,9 +118,9 @@ def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_neve
   from anofjax.sim import tasks as tasks_lib
 
   _, workdir, result = calibrated
-  restored = inference.load(workdir)
-  assert restored.name == "parallel" and restored.threshold == result["threshold"]
-  det = online.StreamingDetector(restored.fn, restored.params, restored.length, restored.dims, restored.threshold)
+  restored = detector.load(workdir)
+  assert restored.scorer == "parallel" and restored.threshold == result["threshold"]
+  det = online.StreamingScorer(restored.fn, restored.params, restored.length, restored.dims, restored.threshold)
   task = tasks_lib.get("placement")
   params = task.sample(np.random.default_rng(7))
   t0, t1 = task.execution_window(params)
@@ -136,7 +136,7 @@ def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_neve
   assert not (scores["normal"][np.isfinite(scores["normal"])] > tau).any()
   alarm = np.flatnonzero(np.isfinite(scores["push"]) & (scores["push"] > tau))
   assert len(alarm) and onset <= alarm[0] <= onset + 20, (onset, alarm[:5])  # within 0.2 s
-  assert det._step._cache_size() == 1  # restored (device-committed) params: still one compiled step
+  assert compiles(det._step) == 1  # restored (device-committed) params: still one compiled step
 
 
 def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrated, tmp_path):
@@ -146,7 +146,7 @@ def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrate
   call, meta = export.load(path)
   assert meta["threshold"] == result["threshold"] and meta["rule"] == "max"
   assert meta["timesteps"] == list(scoring.PAPER_TIMESTEPS) and meta["score"]["error"] == "norm"  # the default
-  fn, params = inference.load_scorer(workdir)
+  fn, params = detector.load_scorer(workdir)
   L, d = meta["length"], meta["dims"]
   rng = np.random.default_rng(0)
   w = {"force": rng.standard_normal((2, L, d["force"])).astype(np.float32),
@@ -174,3 +174,18 @@ def test_alarm_rules_calibrated_for_more_false_alarms_sit_lower_and_alarm_at_lea
   assert high["alarm_rules"]["persistence"]["params"]["k"] == 3
   with pytest.raises(ValueError, match="unknown alarm rule"):
     online_eval.run(workdir, alarm_rules=("ewma",), progress=False)
+
+
+def test_replay_streams_a_test_episode_against_the_workdirs_calibrated_threshold(calibrated, tmp_path, capsys,
+                                                                                tmp_path_factory):
+  """python -m anofjax.replay: the first anomalous test episode, streamed sample by sample, against
+  online.json's tau (it used to refuse its own placeholder threshold before doing anything)."""
+  from anofjax import replay
+
+  _, workdir, result = calibrated
+  with pytest.MonkeyPatch.context() as mp:
+    mp.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))  # the fixture's episodes
+    replay.main(["--workdir", workdir, "--out", str(tmp_path / "replay.png")])
+  shown = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+  assert shown["threshold"] == result["threshold"] and shown["kind"] != "normal"
+  assert (tmp_path / "replay.png").stat().st_size > 10_000

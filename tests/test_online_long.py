@@ -1,12 +1,12 @@
 """Long-stream online evaluation: counts with known answers, a resumable score cache, the cached normal
-stream, and on a small stream the false alarms online_long counts are those of the streaming detector
+stream, and on a small stream the false alarms online_long counts are those of the streaming scorer
 fed sample by sample."""
 
 import jax
 import numpy as np
 import pytest
 
-from anofjax import alarms, inference, online_eval, online_long
+from anofjax import alarms, detector, online_eval, online_long
 from anofjax.data import episodes as episodes_lib
 from anofjax.sim import dataset as sim_dataset
 
@@ -90,7 +90,7 @@ def test_the_normal_stream_lasts_its_hours_is_cached_and_a_longer_one_extends_it
 def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_scores(smoke_run, tmp_path):
   """online_long over a 30 s normal stream with the rolling-K score, levels set for a high target so
   that the stream raises alarms to count; recounted from the stream's scores, rule by hand. (Batched
-  scores equal streamed ones and alarms.run equals the detector's alarms: test_online_eval,
+  scores equal streamed ones and alarms.run equals the streaming scorer's alarms: test_online_eval,
   test_alarms.)"""
   import shutil
 
@@ -100,7 +100,7 @@ def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_
                            calibration_minutes=0.3, progress=False, stream_block=2)
   out = result["rules"]["threshold"]
   stream = sim_dataset.load_stream("placement", 30 / 3600, seed=smoke_run[0].data.seed, block=2, progress=False)
-  restored = inference.load(workdir)
+  restored = detector.load(workdir)
   scorer = online_eval.make_episode_scorer(restored.rolling_fn, rolling=True)
   key = jax.random.PRNGKey(result["seed"])
   onsets = 0
@@ -118,23 +118,22 @@ def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_
 
 
 def test_online_long_refuses_recordings_and_rolling_k_without_noise_levels_before_scoring(tmp_path):
-  from anofjax import detectors
+  from anofjax import configs, experiment
   from anofjax.data import windows
-  from configs import peer as peer_config
 
   rng = np.random.default_rng(0)
-  cfg = peer_config.get_config("task=socket,smoke")
+  cfg = configs.get_config("method=peer,smoke", task="socket")
   cfg.unlock()
   cfg.data.window = 8
   n = 100
   w = windows.Windows(rng.standard_normal((n, 8, 3)).astype(np.float32),
                       rng.standard_normal((n, 8, 2)).astype(np.float32), np.zeros((n, 1), np.float32),
                       np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.int64))
-  detectors.fit(cfg, str(tmp_path / "sim"), {"train": w}, progress=False)
+  experiment.fit_on(cfg, str(tmp_path / "sim"), {"train": w}, progress=False)
   with pytest.raises(ValueError, match="has no rolling-K score"):
     online_long.run(str(tmp_path / "sim"), rolling=True, progress=False)
   cfg.data.source = "uci_robot"
-  detectors.fit(cfg, str(tmp_path / "real"), {"train": w}, progress=False)
+  experiment.fit_on(cfg, str(tmp_path / "real"), {"train": w}, progress=False)
   with pytest.raises(ValueError, match="long normal streams are simulated"):
     online_long.run(str(tmp_path / "real"), progress=False)
   with pytest.raises(ValueError, match=r"unknown alarm rule\(s\) \['ewma'\]"):

@@ -1,13 +1,12 @@
 """The peers (anofjax/methods/peers.py): window statistics in closed form, each detector on each feature
-kind separating obvious anomalies, and the fitted-method round trip through detectors.fit / restore."""
+kind separating obvious anomalies, and the fitted-method round trip through experiment.fit_on / restore."""
 
 import numpy as np
 import pytest
 
-from anofjax import detectors
+from anofjax import configs, experiment
 from anofjax.data import windows
 from anofjax.methods import peers
-from configs import peer as peer_config
 
 pytest.importorskip("pyod")
 
@@ -43,12 +42,12 @@ def test_each_peer_separates_an_obvious_shift(detector, features):
 
 def test_a_peer_fits_saves_restores_scores_the_same_and_is_named_by_its_detector(tmp_path):
   rng = np.random.default_rng(1)
-  cfg = peer_config.get_config("task=socket,smoke")
+  cfg = configs.get_config("method=peer,smoke", task="socket")
   cfg.unlock()
   cfg.model.detector, cfg.model.features = "ECOD", "flat"
-  det = detectors.fit(cfg, str(tmp_path), {"train": _windows(rng, 200)}, progress=False)
+  det = experiment.fit_on(cfg, str(tmp_path), {"train": _windows(rng, 200)}, progress=False)
   w = _windows(rng, 20, shift=6.0).roles()
-  again = detectors.restore(cfg, str(tmp_path))
+  again = experiment.restore(cfg, str(tmp_path))
   np.testing.assert_array_equal(det.score(w, "default", None), again.score(w, "default", None))
   assert det.name == again.name == "ECOD (flattened)"
   assert (tmp_path / "peer.pkl").exists()
@@ -56,24 +55,24 @@ def test_a_peer_fits_saves_restores_scores_the_same_and_is_named_by_its_detector
 
 @pytest.mark.parametrize("cond_dim", [1, 0])
 def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tmp_path, cond_dim):
-  """inference.load on a peer's workdir: a jitted fn (the library called on the host) that scores as
+  """detector.load on a peer's workdir: a jitted fn (the library called on the host) that scores as
   the library does, also vmapped and inside the streaming detector; a NaN window scores +inf. Also
   for a task without a condition (cond [N, 0], placement and prying)."""
   import dataclasses
 
   import jax
 
-  from anofjax import inference, online
+  from anofjax import detector, online
 
   rng = np.random.default_rng(2)
-  cfg = peer_config.get_config("task=socket,smoke")
+  cfg = configs.get_config("method=peer,smoke", task="socket")
   cfg.unlock()
   cfg.data.window = 8  # _windows' length
   conds = lambda w: dataclasses.replace(w, cond=w.cond[:, :cond_dim])
-  det = detectors.fit(cfg, str(tmp_path), {"train": conds(_windows(rng, 200))}, progress=False)
+  det = experiment.fit_on(cfg, str(tmp_path), {"train": conds(_windows(rng, 200))}, progress=False)
   w = conds(_windows(rng, 12, shift=3.0)).roles()
-  r = inference.load(str(tmp_path))
-  assert r.model_name == "KNN (window statistics)" and r.model is None and r.rolling_fn is None
+  r = detector.load(str(tmp_path))
+  assert r.name == "KNN (window statistics)" and r.model is None and r.rolling_fn is None and r.fitted is not None
   want = det.score(w, "default", None)
   np.testing.assert_allclose(jax.jit(r.fn)(r.params, w, jax.random.PRNGKey(0)), want, rtol=1e-5)
   one = jax.vmap(lambda x: r.fn(r.params, jax.tree.map(lambda a: a[None], x), jax.random.PRNGKey(0))[0])
@@ -82,12 +81,12 @@ def test_a_fitted_peer_restores_as_a_jax_scorer_that_streams_like_its_library(tm
   bad["force"][3, 5, 0] = np.nan
   assert np.isinf(np.asarray(r.fn(r.params, bad, jax.random.PRNGKey(0)))[3])
   length = w["force"].shape[1]
-  stream = online.StreamingDetector(r.fn, r.params, length, r.dims, threshold=1e9)
+  stream = online.StreamingScorer(r.fn, r.params, length, r.dims, threshold=1e9)
   for t in range(length):  # window 0's samples, one at a time: its score once the buffer is full
     out = stream.feed(w["force"][0, t], w["state"][0, t], w["cond"][0])
   np.testing.assert_allclose(out["score"][0], want[0], rtol=1e-5)
   with pytest.raises(ValueError, match="no score settings"):
-    inference.load(str(tmp_path), timesteps=(1, 10))
+    detector.load(str(tmp_path), timesteps=(1, 10))
 
 
 def test_an_unknown_peer_is_refused_naming_the_choices():

@@ -4,11 +4,9 @@ calibration, and an end-to-end smoke run on UCI that separates its failures bett
 import numpy as np
 import pytest
 
-from anofjax import sources
+from anofjax import configs, sources
 from anofjax.data import real
 from anofjax.data.episodes import SPLITS
-from configs import ipa_unscrewing as ipa_config
-from configs import uci_robot as uci_config
 
 
 def _lengths(ep):
@@ -16,7 +14,7 @@ def _lengths(ep):
 
 
 def test_uci_robot_splits_roles_and_labels():
-  eps = sources.load_episodes(uci_config.get_config().data, progress=False)
+  eps = sources.load_episodes(configs.get_config(task="uci_robot").data, progress=False)
   # validation: a third of each class of the shipped test file (anofjax/data/holdout.py)
   assert [eps[s].num_episodes for s in SPLITS] == [65, 22, 109, 220]
   for s, ep in eps.items():
@@ -37,7 +35,7 @@ def test_uci_robot_splits_roles_and_labels():
 
 
 def test_ipa_unscrewing_keeps_its_own_test_split_and_trains_on_normal_cycles():
-  cfg = ipa_config.get_config()
+  cfg = configs.get_config(task="ipa_unscrewing")
   assert cfg.data.window == 64 and cfg.data.n_test == 0
   eps = sources.load_episodes(cfg.data, progress=False)
   assert [eps[s].num_episodes for s in SPLITS] == [627, 157, 81, 162]
@@ -61,7 +59,7 @@ def test_unknown_dataset_is_refused():
 def test_smoke_run_on_uci_separates_failures(tmp_path):
   from anofjax import experiment
 
-  cfg = uci_config.get_config("smoke")
+  cfg = configs.get_config("smoke", task="uci_robot")
   cfg.eval.iterative = False
   cfg.train.steps = 600  # the tiny network at L = 8 needs a little longer than the smoke default
   rows = experiment.train_and_evaluate(cfg, str(tmp_path), progress=False)["rows"]

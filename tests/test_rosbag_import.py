@@ -6,8 +6,8 @@ import pytest
 
 pytest.importorskip("rosbags")
 
+from anofjax import configs  # noqa: E402
 from anofjax.data import csv_source, rosbag_import  # noqa: E402
-from configs import csv as csv_config  # noqa: E402
 
 
 def _write_bag(path, n=60, rate=100.0, pose_rate=25.0):
@@ -55,7 +55,7 @@ def test_bag_to_csv_episode_round_trip(tmp_path):
   np.testing.assert_allclose(data[:, 7], np.floor((np.arange(59) + 0.5) / 4))
   np.testing.assert_allclose(data[:, 13], 1.0)  # qw
   assert data[:, 14].sum() == 10 and data[10, 14] == 1 and data[9, 14] == 0
-  cols = csv_config.get_config().data.columns
+  cols = configs.get_config(task="csv").data.columns
   cols.state, cols.quaternions = ("px", "py", "pz"), (("qx", "qy", "qz", "qw"),)
   ep = csv_source.read_episode(out, cols, "test", length=16)
   assert ep["force"].shape == (59, 6) and ep["state"].shape == (59, 9) and ep["label"].sum() == 10

@@ -6,8 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compiles
 
-from anofjax import diffusion, schedule, scoring
+from anofjax import diffusion, migrate, schedule, scoring
 from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
@@ -25,7 +26,7 @@ def _setup(diffuse="force", L=16, n=5):
   return spec, {"net": net, "scaler": scaler}, w
 
 
-@pytest.mark.parametrize("diffuse", ["force", "joint", "all"])
+@pytest.mark.parametrize("diffuse", ["force", "force_state_cond", "force_state"])
 def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
   spec, params, w = _setup(diffuse)
   ts = (1, 10, 50)
@@ -56,9 +57,9 @@ def test_vmapped_score_equals_a_python_loop_over_k_and_windows(diffuse):
 
 
 def test_channel_roles_of_each_diffuse_value():
-  """"joint" diffuses force, state and cond repeated over L [N, L, 6 + 9 + 3] and conditions on nothing;
-  "all" is force and state only; "force" diffuses the force and conditions on the rest."""
-  spec, params, w = _setup("joint")
+  """"force_state_cond" diffuses force, state and cond repeated over L [N, L, 6 + 9 + 3] and conditions on nothing;
+  "force_state" is force and state only; "force" diffuses the force and conditions on the rest."""
+  spec, params, w = _setup("force_state_cond")
   scaled = scaling.apply_windows(params["scaler"], w)
   x0, ctx, c = (np.asarray(a) for a in diffusion.roles(spec, scaled))
   assert (spec.diffused_dim, spec.context_dim, spec.global_cond_dim) == (18, 0, 0)
@@ -73,8 +74,8 @@ def test_channel_roles_of_each_diffuse_value():
     shapes[d] = tuple(a.shape for a in diffusion.roles(sp, scaled))
     assert shapes[d][0][-1] == sp.diffused_dim and shapes[d][1][-1] == sp.context_dim
     assert shapes[d][2][-1] == sp.global_cond_dim
-  assert shapes == {"force": ((5, 16, 6), (5, 16, 9), (5, 3)), "joint": ((5, 16, 18), (5, 16, 0), (5, 0)),
-                    "all": ((5, 16, 15), (5, 16, 0), (5, 0))}
+  assert shapes == {"force": ((5, 16, 6), (5, 16, 9), (5, 3)), "force_state_cond": ((5, 16, 18), (5, 16, 0), (5, 0)),
+                    "force_state": ((5, 16, 15), (5, 16, 0), (5, 0))}
 
 
 def test_a_velocity_network_is_read_as_the_noise_it_implies():
@@ -94,18 +95,22 @@ def test_a_velocity_network_is_read_as_the_noise_it_implies():
                              atol=1e-5)
   with pytest.raises(ValueError, match=r"diffusion.prediction must be one of \('eps', 'v'\), got 'x0'"):
     dataclasses.replace(spec, prediction="x0")
-  hp = {k: v for k, v in anofdiff.DEFAULTS.items() if k != "prediction"}
-  assert anofdiff.make_spec(hp, {"force": 6, "state": 9, "cond": 3}, 16).prediction == "eps"
+  hp = {k: v for k, v in anofdiff.DEFAULTS.items() if k != "prediction"}  # a recipe from before the setting
+  dims = {"force": 6, "state": 9, "cond": 3}
+  recipe = migrate.recipe(dict(method="anofdiff", hp=hp, dims=dims, length=16))
+  assert anofdiff.make_spec(recipe["hp"], dims, 16).prediction == "eps"
 
 
 def test_an_unknown_diffuse_value_is_refused():
-  with pytest.raises(ValueError, match=r"model.diffuse must be one of \('force', 'joint', 'all'\), got 'both'"):
+  with pytest.raises(ValueError,
+                     match=r"model.diffuse must be one of \('force', 'force_state_cond', 'force_state'\), got 'both'"):
     diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, diffuse="both")
 
 
-@pytest.mark.parametrize("diffuse, sees_cond", [("force", True), ("joint", True), ("all", False)])
+@pytest.mark.parametrize("diffuse, sees_cond", [("force", True), ("force_state_cond", True), ("force_state", False)])
 def test_the_score_depends_on_the_condition_unless_it_is_dropped(diffuse, sees_cond):
-  """"all" drops c (its scores ignore it); "joint" denoises it as channels, "force" conditions on it."""
+  """"force_state" drops c (its scores ignore it); "force_state_cond" denoises it as channels, "force"
+  conditions on it."""
   spec, params, w = _setup(diffuse)
   fn = jax.jit(scoring.make_parallel_score_fn(spec, (1, 20)))
   key = jax.random.PRNGKey(4)
@@ -148,7 +153,7 @@ def test_score_batched_pads_and_matches_unbatched_chunks():
   got = scoring.score_batched(fn, params, w, key, batch_size=4)
   first = np.asarray(fn(params, {k: v[:4] for k, v in w.items()}, jax.random.fold_in(key, 0)))
   np.testing.assert_allclose(got[:4], first, rtol=1e-6)
-  assert got.shape == (5,) and fn._cache_size() == 1  # the padded last chunk did not recompile
+  assert got.shape == (5,) and compiles(fn) == 1  # the padded last chunk did not recompile
 
 
 def test_a_windows_score_does_not_depend_on_the_windows_after_it():
@@ -158,17 +163,18 @@ def test_a_windows_score_does_not_depend_on_the_windows_after_it():
   key = jax.random.PRNGKey(5)
   full = np.asarray(jax.jit(fn)(params, w, key))
   b = scoring.bucketed(fn, (4, 8))
-  before = b.jitted._cache_size()  # jit caches are shared per function: `full` compiled N = 7
+  before = compiles(b.jitted)  # `full` (the same function) compiled N = 7
   for n in (1, 3, 4, 5, 7):
     np.testing.assert_allclose(b(params, {k: v[:n] for k, v in w.items()}, key), full[:n], rtol=1e-5, atol=1e-6)
-  assert b.jitted._cache_size() - before == 2  # two buckets, five batch sizes
+  assert compiles(b.jitted) - before == 2  # two buckets, five batch sizes
   with pytest.raises(ValueError, match="exceed the largest bucket"):
     b(params, {k: np.concatenate([v, v]) for k, v in w.items()}, key)
 
 
-@pytest.mark.parametrize("chunk,diffuse", [(3, "force"), (2, "all"), (3, "joint")])  # 7 windows: padded last chunks
+# 7 windows: padded last chunks
+@pytest.mark.parametrize("chunk,diffuse", [(3, "force"), (2, "force_state"), (3, "force_state_cond")])
 def test_chunked_network_calls_give_the_scores_of_one_call(chunk, diffuse):
-  spec, params, w = _setup(diffuse, n=7)  # "all", "joint": no context, no condition ([N, L, 0], [N, 0])
+  spec, params, w = _setup(diffuse, n=7)  # the ablations: no context, no condition ([N, L, 0], [N, 0])
   key = jax.random.PRNGKey(2)
   one = jax.jit(scoring.make_parallel_score_fn(spec, chunk=0))(params, w, key)
   got = jax.jit(scoring.make_parallel_score_fn(spec, chunk=chunk))(params, w, key)

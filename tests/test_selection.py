@@ -103,15 +103,15 @@ def test_selection_on_a_smoke_run_writes_the_choice_before_the_test_figures(smok
       candidates={"k1": {"eval.timesteps": (1,), "eval.error": "squared"},
                   "k2": {"eval.timesteps": (1, 10), "eval.error": "norm"}}, reference="k2", rule="test rule"))
   scored = []
-  real_restore = selection.detectors.restore
+  real_restore = selection.experiment.restore
 
   def restore(config, wd):  # every scored split, as the detector sees it
     det = real_restore(config, wd)
     score = det.score
-    det.score = lambda w, *a: scored.append(len(w["force"])) or score(w, *a)
+    object.__setattr__(det, "score", lambda w, *a: scored.append(len(w["force"])) or score(w, *a))
     return det
 
-  monkeypatch.setattr(selection.detectors, "restore", restore)
+  monkeypatch.setattr(selection.experiment, "restore", restore)
   sel = selection.select("score", [workdir], progress=False)
   splits = sources.load_splits(json_config(workdir).data, progress=False)
   assert set(scored) == {len(splits["calibration"]), len(splits["validation"])}

@@ -17,9 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from anofjax import detectors, inference, methods, scoring, sharding
+from anofjax import configs, detector, methods, scoring, sharding
 from anofjax import train as train_lib
-from configs import socket as socket_config
 from test_train import _tiny, _toy_splits
 
 N_DEV = 8
@@ -43,7 +42,9 @@ def test_two_processes_with_4_devices_each_train_like_one_device(tmp_path):
   with socket.socket() as s:
     s.bind(("localhost", 0))
     port = s.getsockname()[1]
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+             PYTHONPATH=os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p))
   script = os.path.join(os.path.dirname(__file__), "_distributed_train.py")
   wd = str(tmp_path / "mp")
   procs = [subprocess.Popen([sys.executable, script, str(i), "2", str(port), wd], env=env,
@@ -58,7 +59,7 @@ def test_two_processes_with_4_devices_each_train_like_one_device(tmp_path):
 
 
 def _config(devices, batch_size=16):
-  cfg = _tiny(socket_config.get_config())
+  cfg = _tiny(configs.get_config(task="socket"))
   cfg.train.batch_size = batch_size
   cfg.parallel.devices = devices
   cfg.model.groups = 4  # 2 channels per group: with 1, a conv bias before GroupNorm has no gradient
@@ -87,13 +88,13 @@ def test_training_on_1_and_8_devices_gives_the_same_losses_and_params_and_scores
   test = splits["test"]
   w = {"force": test.force, "state": test.state, "cond": test.cond}
   key = jax.random.PRNGKey(3)
-  plain = detectors.NeuralDetector(model, params).score(w, "parallel", key, batch_size=16)
-  split = detectors.NeuralDetector(model, params, sharding.make_mesh(0, local=True))
+  plain = detector.from_model(model, params, {}).score(w, "parallel", key, batch_size=16)
+  split = detector.from_model(model, params, {}).on(sharding.make_mesh(0, local=True))
   np.testing.assert_allclose(split.score(w, "parallel", key, batch_size=16), plain, rtol=1e-5, atol=1e-6)
   with pytest.raises(ValueError, match="multiple of the 8 devices"):
     split.score(w, "parallel", key, batch_size=12)
   # The 8-device checkpoint restores onto one device for inference and scores like the 1-device run.
-  fn, restored = inference.load_scorer(str(tmp_path / "eight"))
+  fn, restored = detector.load_scorer(str(tmp_path / "eight"))
   assert {len(x.sharding.device_set) for x in jax.tree.leaves(restored["net"])} == {1}
   np.testing.assert_allclose(scoring.score_batched(jax.jit(fn), restored, w, key, 16), plain, rtol=1e-4, atol=1e-5)
 

@@ -198,17 +198,16 @@ def test_version_2_task_settings_keep_every_kind_at_most_40_percent():
 def test_a_workdir_from_before_versions_is_version_1_and_refused_as_version_2(tmp_path):
   import json
 
-  from anofjax import checkpoint
+  from anofjax import checkpoint, configs, migrate
   from anofjax import train as train_lib
-  from configs import socket as socket_config
 
   def defining(version):
-    cfg = socket_config.get_config("smoke")
+    cfg = configs.get_config("smoke", task="socket")
     cfg.data.sim_version = version
     return train_lib.defining_config(cfg)
 
   old = json.loads(json.dumps(defining(1)))
   del old["data"]["sim_version"], old["data"]["sim_noise"]  # as configs saved before either existed
-  checkpoint.check_same_config(old, defining(1), str(tmp_path))
+  checkpoint.check_same_config(migrate.config(old), defining(1), str(tmp_path))  # read as written then
   with pytest.raises(checkpoint.ConfigMismatchError, match="data.sim_version: checkpoint has 1, config has 2"):
-    checkpoint.check_same_config(old, defining(2), str(tmp_path))
+    checkpoint.check_same_config(migrate.config(old), defining(2), str(tmp_path))

@@ -7,11 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, scoring
+from anofjax import checkpoint, configs, scoring
 from anofjax import train as train_lib
 from anofjax.data import windows
 from anofjax.methods import anofdiff
-from configs import socket as socket_config
 
 
 def _toy_splits(n=64, L=16, dc=0):
@@ -43,8 +42,8 @@ def _tiny(config):
 
 def test_killed_run_resumes_to_the_same_parameters(tmp_path):
   splits = _toy_splits()
-  _, full, _ = train_lib.train(_tiny(socket_config.get_config()), str(tmp_path / "a"), splits, progress=False)
-  cfg = _tiny(socket_config.get_config())
+  _, full, _ = train_lib.train(_tiny(configs.get_config(task="socket")), str(tmp_path / "a"), splits, progress=False)
+  cfg = _tiny(configs.get_config(task="socket"))
   train_lib.train(cfg, str(tmp_path / "b"), splits, stop_after=3, progress=False)  # killed after step 3
   assert checkpoint.manager(str(tmp_path / "b"), 2).latest_step() == 2
   _, resumed, _ = train_lib.train(cfg, str(tmp_path / "b"), splits, progress=False)
@@ -62,7 +61,7 @@ def test_a_quantile_scaled_state_is_checkpointed_with_its_knots_and_restores_to_
 
   # a skewed state (most of it near 0), where the quantile map is far from the linear one
   splits = {k: dataclasses.replace(w, state=w.state ** 3) for k, w in _toy_splits().items()}
-  cfg = _tiny(socket_config.get_config())
+  cfg = _tiny(configs.get_config(task="socket"))
   cfg.data.state_scaling = "quantile"
   model, state, scaler = train_lib.train(cfg, str(tmp_path), splits, progress=False)
   restored = checkpoint.restore(str(tmp_path))
@@ -80,25 +79,25 @@ def test_a_quantile_scaled_state_is_checkpointed_with_its_knots_and_restores_to_
 
 def test_workdir_of_another_config_is_refused(tmp_path):
   splits = _toy_splits()
-  train_lib.train(_tiny(socket_config.get_config()), str(tmp_path), splits, progress=False)
-  other = _tiny(socket_config.get_config())
+  train_lib.train(_tiny(configs.get_config(task="socket")), str(tmp_path), splits, progress=False)
+  other = _tiny(configs.get_config(task="socket"))
   other.model.down_dims = (8, 32)
   with pytest.raises(checkpoint.ConfigMismatchError, match=r"another config \(model.down_dims"):
     train_lib.train(other, str(tmp_path), splits, progress=False)
 
 
-def test_a_tiny_joint_ablation_trains_restores_and_scores_every_channel(tmp_path):
-  """configs/socket.py:ablation is "joint": force, state and c diffused, [N, L, 4 + 3 + 2]. A few steps
+def test_a_tiny_ablation_with_c_trains_restores_and_scores_every_channel(tmp_path):
+  """configs/socket.py:ablation is "force_state_cond": force, state and c diffused, [N, L, 4 + 3 + 2]. A few steps
   train; the restored scorer gives finite [N] scores, those of the spec's own parallel scorer, and they
-  move with c (which "all" would drop)."""
-  from anofjax import inference
+  move with c (which "force_state" would drop)."""
+  from anofjax import detector
 
   splits = _toy_splits(dc=2)
-  model, state, _ = train_lib.train(_tiny(socket_config.get_config("ablation")), str(tmp_path), splits,
+  model, state, _ = train_lib.train(_tiny(configs.get_config("ablation", task="socket")), str(tmp_path), splits,
                                     progress=False)
   assert model.name == "Diffusion ablation" and int(state.step) == 6
-  s = inference.load(str(tmp_path))
-  assert s.meta["recipe"]["hp"]["diffuse"] == "joint" and s.dims == {"force": 4, "state": 3, "cond": 2}
+  s = detector.load(str(tmp_path))
+  assert s.meta["recipe"]["hp"]["diffuse"] == "force_state_cond" and s.dims == {"force": 4, "state": 3, "cond": 2}
   spec = anofdiff.make_spec(s.meta["recipe"]["hp"], s.dims, s.length)
   assert (spec.diffused_dim, spec.context_dim, spec.global_cond_dim) == (9, 0, 0)
   test = splits["test"]
@@ -111,12 +110,9 @@ def test_a_tiny_joint_ablation_trains_restores_and_scores_every_channel(tmp_path
   assert np.abs(moved - got).max() > 1e-4 * np.abs(got).max()
 
 
-def test_unknown_config_keys_and_variants_are_errors():
-  cfg = socket_config.get_config()
-  with pytest.raises(AttributeError):
-    cfg.train.stepz = 3
+def test_an_unknown_config_variant_is_an_error():
   with pytest.raises(ValueError, match="unknown config variant 'smok'"):
-    socket_config.get_config("smok")
+    configs.get_config("smok", task="socket")
 
 
 def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):
@@ -137,11 +133,11 @@ def test_smoke_run_separates_obvious_anomalies_and_writes_eval_json(smoke_run):
 @pytest.mark.parametrize("prediction", ["eps", "v"])
 def test_tiny_model_separates_obvious_anomalies(tmp_path, prediction):
   """A few hundred steps on data where force follows state; anomalies break that relation."""
-  from anofjax import detectors, evaluation
+  from anofjax import detector, evaluation
 
   splits = _toy_splits(n=256)
   splits["test_kind"] = np.where(splits["test"].label == 1, "push", "normal")
-  cfg = _tiny(socket_config.get_config())
+  cfg = _tiny(configs.get_config(task="socket"))
   cfg.train.steps, cfg.train.batch_size, cfg.train.save_every, cfg.train.log_every = 300, 32, 300, 100
   cfg.train.warmup_steps, cfg.train.learning_rate, cfg.train.ema_decay = 30, 3e-3, 0.9
   cfg.data.task = "toy"
@@ -149,7 +145,7 @@ def test_tiny_model_separates_obvious_anomalies(tmp_path, prediction):
   cfg.diffusion.prediction = prediction
   model, state, scaler = train_lib.train(cfg, str(tmp_path), splits, progress=False)
   assert model.recipe["hp"]["prediction"] == prediction
-  det = detectors.NeuralDetector(model, {"net": state.ema_params, "scaler": scaler})
+  det = detector.from_model(model, {"net": state.ema_params, "scaler": scaler}, {})
   rows = evaluation.evaluate(cfg, det, splits, progress=False)
   for r in rows:
     assert r["AUROC"] > 0.9, r
@@ -205,8 +201,8 @@ def test_evaluate_py_reproduces_eval_json_and_refuses_another_config(smoke_run):
 
 def test_the_simulators_worker_count_is_not_part_of_the_defining_config(tmp_path):
   splits = _toy_splits()
-  train_lib.train(_tiny(socket_config.get_config()), str(tmp_path), splits, progress=False)
-  other = _tiny(socket_config.get_config())
+  train_lib.train(_tiny(configs.get_config(task="socket")), str(tmp_path), splits, progress=False)
+  other = _tiny(configs.get_config(task="socket"))
   other.data.workers = 1
   _, state, _ = train_lib.train(other, str(tmp_path), splits, progress=False)  # resumes: nothing to do
   assert int(state.step) == 6

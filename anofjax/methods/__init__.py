@@ -1,17 +1,17 @@
 """The methods of the paper's comparison, one module each, all behind one contract.
 
-Every module defines NAME (table label), DEFAULTS (hyper-parameters, the keys of its config.model: what a
-checkpoint stores) and SMOKE (overrides for tiny test runs). A learned method defines build(hp, dims,
-length[, score]) -> `anofjax.methods.base.Model`, trained by anofjax/train.py; a method fitted by its own
-library (iForest) defines SCORERS, fit(hp, batch, seed) and score(fitted, batch) instead (`is_fitted`).
-A module whose scorers have settings that do not define the parameters (AnoF-Diff's K timesteps, chunk,
-dtype) also defines SCORE_DEFAULTS and score_from_config; `build` takes them as `score`, at training and
-at load time alike.
+Every module declares a `Method` (anofjax/methods/base.py) as its METHOD: its name, hyper-parameter
+defaults (the keys of config.model: what a checkpoint stores), smoke overrides, and either build(hp,
+dims, length[, score_settings]) -> Model for a method the project's trainer fits, or fit / score for
+one fitted by its own library (iForest, the PyOD peers). `get(key)` is that declaration; the functions
+below are the only readers of it.
 """
 
 from __future__ import annotations
 
 import importlib
+
+from anofjax.methods.base import Method
 
 MODULES = {
     "anofdiff": "anofjax.methods.anofdiff",
@@ -27,77 +27,72 @@ MODULES = {
 }
 
 
-def module(key: str):
+def get(key: str) -> Method:
+  """The Method that module MODULES[key] declares."""
   if key not in MODULES:
     raise ValueError(f"unknown method {key!r}; choose one of {sorted(MODULES)}")
-  return importlib.import_module(MODULES[key])
+  return importlib.import_module(MODULES[key]).METHOD
 
 
-def is_fitted(key: str) -> bool:
-  """Whether method `key` is fitted by its own library (fit / score) rather than built as a Model."""
-  return hasattr(module(key), "fit")
+def _check_keys(what: str, given, known, key: str) -> None:
+  unknown = sorted(set(given) - set(known))
+  if unknown:
+    raise ValueError(f"unknown {what}(s) {unknown} for method {key!r}; known: {sorted(known)}")
 
 
 def hp_from_config(config) -> dict:
-  """The configured method's hyper-parameters (DEFAULTS' keys), checked: an unknown key is an error."""
-  key = config.model.method
-  m = module(key)
-  if hasattr(m, "hp_from_config"):
-    return m.hp_from_config(config)
-  hp = {k: v for k, v in config.model.to_dict().items() if k != "method"}
-  unknown = sorted(set(hp) - set(m.DEFAULTS))
-  if unknown:
-    raise ValueError(f"unknown hyper-parameter(s) {unknown} for method {key!r}; known: {sorted(m.DEFAULTS)}")
-  return dict(m.DEFAULTS, **hp)
-
-
-def score_defaults(key: str) -> dict:
-  return dict(getattr(module(key), "SCORE_DEFAULTS", {}))
-
-
-def build(key: str, hp: dict, dims: dict, length: int, score: dict | None = None):
-  """The Model of method `key` with hyper-parameters `hp` and score settings `score` (missing keys take
-  the module's DEFAULTS / SCORE_DEFAULTS)."""
-  m = module(key)
-  if is_fitted(key):
-    raise ValueError(f"method {key!r} is fitted by its own library, not built as a Model: use "
-                     "anofjax.detectors.fit / restore")
-  unknown = sorted(set(hp) - set(m.DEFAULTS))
-  if unknown:
-    raise ValueError(f"unknown hyper-parameter(s) {unknown} for method {key!r}; known: {sorted(m.DEFAULTS)}")
-  defaults = score_defaults(key)
-  unknown = sorted(set(score or {}) - set(defaults))
-  if unknown:
-    raise ValueError(f"unknown score setting(s) {unknown} for method {key!r}; known: {sorted(defaults)}")
-  if not defaults:
-    return m.build(dict(m.DEFAULTS, **hp), dims, length)
-  return m.build(dict(m.DEFAULTS, **hp), dims, length, dict(defaults, **(score or {})))
-
-
-def from_recipe(recipe: dict, score: dict | None = None):
-  """Rebuild a Model from the `recipe` a checkpoint stored, scoring with `score` (default: the method's
-  SCORE_DEFAULTS). Checkpoints written before score settings left the recipe carry them in its hp: they
-  are dropped there, not used, so every workdir scores alike by default."""
-  legacy = score_defaults(recipe["method"])
-  hp = {k: v for k, v in recipe["hp"].items() if k not in legacy}
-  return build(recipe["method"], hp, recipe["dims"], recipe["length"], score)
-
-
-def same_scores(key: str, a: dict, b: dict) -> bool:
-  """Whether score settings a and b give the same scores (they differ at most in the module's
-  SCORE_INVARIANT settings), so that a threshold calibrated with one holds for the other."""
-  skip = set(getattr(module(key), "SCORE_INVARIANT", ()))
-  strip = lambda d: {k: v for k, v in d.items() if k not in skip}
-  return strip(a) == strip(b)
+  """The configured method's hyper-parameters (its defaults' keys, from its config sections), checked:
+  an unknown key is an error."""
+  m = get(config.model.method)
+  hp = {}
+  for section in m.config_sections:
+    hp.update(config[section].to_dict())
+  hp.pop("method")
+  _check_keys("hyper-parameter", hp, m.defaults, m.key)
+  return dict(m.defaults, **hp)
 
 
 def score_from_config(config) -> dict:
-  """The configured method's score settings from config.eval ({} for a method without any)."""
-  m = module(config.model.method)
-  return m.score_from_config(config) if hasattr(m, "score_from_config") else {}
+  """The configured method's score settings, read from config.eval ({} for a method without any)."""
+  m = get(config.model.method)
+  return {k: tuple(config.eval[k]) if isinstance(config.eval[k], (list, tuple)) else config.eval[k]
+          for k in m.score_defaults}
+
+
+def build(key: str, hp: dict, dims: dict, length: int, score_settings: dict | None = None):
+  """The Model of method `key` with hyper-parameters `hp` and score settings (missing keys take the
+  method's defaults)."""
+  m = get(key)
+  if m.fitted:
+    raise ValueError(f"method {key!r} is fitted by its own library, not built as a Model: use "
+                     "anofjax.experiment.fit / anofjax.detector.load")
+  _check_keys("hyper-parameter", hp, m.defaults, key)
+  _check_keys("score setting", score_settings or {}, m.score_defaults, key)
+  if not m.score_defaults:
+    return m.build(dict(m.defaults, **hp), dims, length)
+  return m.build(dict(m.defaults, **hp), dims, length, dict(m.score_defaults, **(score_settings or {})))
+
+
+def from_recipe(recipe: dict, score_settings: dict | None = None):
+  """Rebuild a Model from the `recipe` a checkpoint stored (anofjax/migrate.py brings older ones up to
+  date), scoring with `score_settings` (default: the method's). A recipe holds every hyper-parameter:
+  one it lacks had the value of its time, which today's default need not be."""
+  missing = sorted(set(get(recipe["method"]).defaults) - set(recipe["hp"]))
+  if missing:
+    raise ValueError(f"the recipe lacks hyper-parameter(s) {missing}: read it through anofjax.migrate.recipe")
+  return build(recipe["method"], recipe["hp"], recipe["dims"], recipe["length"], score_settings)
 
 
 def from_config(config, dims: dict):
-  """The configured method's Model for windows with these channel dims (config.model, config.diffusion,
-  and config.eval for the score settings)."""
+  """The configured method's Model for windows with these channel dims (its config sections for the
+  hyper-parameters, config.eval for the score settings)."""
   return build(config.model.method, hp_from_config(config), dims, config.data.window, score_from_config(config))
+
+
+def same_scores(key: str, a: dict, b: dict) -> bool:
+  """Whether score settings a and b give the same scores (they differ at most in the method's
+  score_invariant settings), so that a threshold calibrated with one holds for the other."""
+  skip = set(get(key).score_invariant)
+  strip = lambda d: {k: v for k, v in d.items() if k not in skip}
+  return strip(a) == strip(b)
+

@@ -3,21 +3,22 @@
 Its hyper-parameters are what defines the network and the diffusion (config.model, config.diffusion),
 stored with a checkpoint; how it scores (config.eval: K timesteps, target, chunk, dtype, the iterative
 chain's start and clip) is a separate score config given when the Model is built, so a trained workdir
-can be scored another way without retraining (anofjax/inference.py).
+can be scored another way without retraining (anofjax/detector.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 from anofjax import diffusion, scoring
-from anofjax.methods.base import Model
+from anofjax.methods.base import Method, Model
 
 NAME = "AnoF-Diff"
 # The model's name (eval.json's and the comparison's rows) for each model.diffuse (diffusion.Spec).
-NAMES = {"force": NAME, "joint": "Diffusion ablation", "all": "Diffusion ablation (no c)"}
-DEFAULTS = dict(diffuse="force", down_dims=(32, 64, 128), kernel_size=5, groups=8, time_embed_dim=64,
-                res_blocks=2, num_steps=100, beta_schedule="cosine", prediction="eps")
+NAMES = {"force": NAME, "force_state_cond": "Diffusion ablation", "force_state": "Diffusion ablation (no c)"}
+# The network's and the diffusion's settings are diffusion.Spec's: its field defaults are the one source.
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(diffusion.Spec) if f.default is not dataclasses.MISSING}
 SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
                       iterative_start=100, iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK,
                       score_dtype="float32")
@@ -26,34 +27,16 @@ SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
 CHAINS = {"iterative": "iterative_windows"}
 # Score settings that change how the work is split, not the scores (tested: chunked == one call).
 SCORE_INVARIANT = ("score_chunk",)
-# What files written before a score setting was recorded were scored with: the paper's score, the default
-# of that time (a calibration's tau, inference.calibration_score; a run's eval.json, evaluation.row_settings).
-LEGACY_SCORE = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
-
-
-def hp_from_config(config) -> dict:
-  m, d = config.model, config.diffusion
-  return dict(diffuse=m.diffuse, down_dims=tuple(m.down_dims), kernel_size=m.kernel_size, groups=m.groups,
-              time_embed_dim=m.time_embed_dim, res_blocks=m.res_blocks, num_steps=d.num_steps,
-              beta_schedule=d.beta_schedule, prediction=d.get("prediction", "eps"))
-
-
-def score_from_config(config) -> dict:
-  e = config.eval
-  return dict(timesteps=tuple(e.timesteps), error=e.error, target=e.target, iterative_start=e.iterative_start,
-              iterative_clip=e.iterative_clip, score_chunk=e.score_chunk, score_dtype=e.score_dtype)
 
 
 def make_spec(hp: dict, dims: dict, length: int) -> diffusion.Spec:
+  """hp: DEFAULTS' keys, all of them (an older checkpoint's recipe is completed by anofjax/migrate.py)."""
   return diffusion.Spec(length=length, force_dim=dims["force"], state_dim=dims["state"], cond_dim=dims["cond"],
-                        diffuse=hp["diffuse"], num_steps=hp["num_steps"], beta_schedule=hp["beta_schedule"],
-                        down_dims=tuple(hp["down_dims"]), kernel_size=hp["kernel_size"], groups=hp["groups"],
-                        time_embed_dim=hp["time_embed_dim"], res_blocks=hp.get("res_blocks", 2),
-                        prediction=hp.get("prediction", "eps"))
+                        **dict({k: hp[k] for k in DEFAULTS}, down_dims=tuple(hp["down_dims"])))
 
 
 def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
-  """hp: DEFAULTS' keys (what a checkpoint stores); score: SCORE_DEFAULTS' keys."""
+  """hp: DEFAULTS' keys (what a checkpoint stores); score: SCORE_DEFAULTS' keys (the score settings)."""
   spec = make_spec(hp, dims, length)
   scoring.check_timesteps(spec, score["timesteps"], score["iterative_start"])
   scoring.check_error(score["error"])
@@ -78,4 +61,9 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
                recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
                          length=length),
                init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,
-               score=dict(score, timesteps=list(score["timesteps"])), terms=terms, n_terms=len(score["timesteps"]))
+               score_settings=dict(score, timesteps=list(score["timesteps"])), terms=terms, n_terms=len(score["timesteps"]))
+
+
+METHOD = Method(key="anofdiff", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build,
+                score_defaults=SCORE_DEFAULTS, score_invariant=SCORE_INVARIANT, chains=CHAINS,
+                config_sections=("model", "diffusion"))

@@ -38,7 +38,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from anofjax.methods.base import Model, all_channels
+from anofjax.methods.base import Method, Model, all_channels
 
 NAME = "Anomaly Transformer"
 # The paper uses d_model 512, 8 heads, 3 layers, d_ff 512, k 3 and no dropout; we keep k and the shape of
@@ -229,3 +229,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   return Model(name=NAME, recipe=recipe, init=init, loss=loss,
                scorers={"association": score_mean, "association_last": score_last,
                         "reconstruction": score_recon})
+
+
+METHOD = Method(key="anomaly_transformer", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build)

@@ -21,7 +21,7 @@ from typing import Sequence
 import flax.linen as nn
 
 from anofjax.methods import _layers
-from anofjax.methods.base import Model
+from anofjax.methods.base import Method, Model
 
 NAME = "Conv AE"
 DEFAULTS = {"features": [32, 64, 64], "code_channels": 32, "kernel_size": 5}
@@ -50,3 +50,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   net = ConvAE(features, int(hp["code_channels"]), int(hp["kernel_size"]), channels)
   recipe = dict(method="conv_ae", hp=dict(hp), dims=dict(dims), length=int(length))
   return _layers.reconstruction_model(NAME, recipe, net, length, channels)
+
+
+METHOD = Method(key="conv_ae", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build)

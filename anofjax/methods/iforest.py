@@ -1,14 +1,15 @@
 """Isolation Forest (Liu et al., 2008) on flattened, min-max scaled windows of all channels.
 
-The comparison's one method fitted by its own library (scikit-learn), not by the project's trainer: it
-defines NAME, DEFAULTS, SMOKE and SCORERS like every method, and `fit(hp, batch, seed)` / `score(fitted,
-batch)` over scaled batches (anofjax/methods/base.py) instead of `build`. anofjax/detectors.py fits,
-pickles and restores it.
+Fitted by its own library (scikit-learn), not by the project's trainer: its METHOD gives
+`fit(hp, batch, seed)` / `score(fitted, batch)` over scaled batches (anofjax/methods/base.py) instead
+of `build`; anofjax/detector.py pickles and restores it.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from anofjax.methods.base import Method
 
 NAME = "iForest"
 DEFAULTS = {"n_estimators": 100, "max_samples": "auto"}
@@ -35,3 +36,6 @@ def fit(hp: dict, batch: dict, seed: int):
 def score(forest, batch: dict) -> np.ndarray:
   """[N] anomaly scores (higher = more anomalous) of a scaled batch."""
   return -forest.score_samples(features(batch)).astype(np.float32)
+
+
+METHOD = Method(key="iforest", name=NAME, defaults=DEFAULTS, smoke=SMOKE, fit=fit, score=score, scorers=SCORERS)

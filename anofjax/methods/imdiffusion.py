@@ -54,7 +54,7 @@ import numpy as np
 
 from anofjax import schedule as schedule_lib
 from anofjax import unet as unet_lib
-from anofjax.methods.base import Model, all_channels
+from anofjax.methods.base import Method, Model, all_channels
 
 NAME = "ImDiffusion"
 # Every scorer runs the reverse imputation chain -> the config.eval key of its window subset (evaluation).
@@ -234,3 +234,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   recipe = dict(method="imdiffusion", hp=hp, dims=dict(dims), length=length)
   return Model(name=NAME, recipe=recipe, init=init, loss=loss,
                scorers={"ensemble": ensemble, "ensemble_xt": ensemble_xt, "last_step": last_step})
+
+
+METHOD = Method(key="imdiffusion", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build, chains=CHAINS)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import flax.linen as nn
 
 from anofjax.methods import _layers
-from anofjax.methods.base import Model
+from anofjax.methods.base import Method, Model
 
 NAME = "LSTM AE"
 DEFAULTS = {"hidden": 64}
@@ -42,3 +42,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   recipe = dict(method="lstm_ae", hp=dict(hp), dims=dict(dims), length=int(length))
   return _layers.reconstruction_model(NAME, recipe, net, length, channels,
                                       train_kwargs={"teacher": True}, score_kwargs={"teacher": False})
+
+
+METHOD = Method(key="lstm_ae", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build)

@@ -18,7 +18,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from anofjax.methods import _layers
-from anofjax.methods.base import Model
+from anofjax.methods.base import Method, Model
 
 NAME = "LSTM VAE"
 DEFAULTS = {"hidden": 64, "latent": 16, "kl_weight": 1.0, "n_samples": 8}
@@ -59,3 +59,6 @@ def build(hp: dict, dims: dict, length: int) -> Model:
   recipe = dict(method="lstm_vae", hp=dict(hp), dims=dict(dims), length=int(length))
   return _layers.gaussian_vae_model(NAME, recipe, net, length, channels, float(hp["kl_weight"]),
                                     int(hp["n_samples"]))
+
+
+METHOD = Method(key="lstm_vae", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from anofjax.methods import iforest
+from anofjax.methods.base import Method
 
 NAME = "Peer"
 DEFAULTS = {"detector": "KNN", "features": "stats", "max_train": 0}
@@ -83,3 +84,7 @@ def score(fitted: dict, batch: dict) -> np.ndarray:
   if hasattr(det, "decision_scores_"):  # PyOD: decision_function is already "higher = more anomalous"
     return np.asarray(det.decision_function(x), np.float32)
   return -det.score_samples(x).astype(np.float32)
+
+
+METHOD = Method(key="peer", name=NAME, defaults=DEFAULTS, smoke=SMOKE, fit=fit, score=score, scorers=SCORERS,
+                label=label)

@@ -1,5 +1,6 @@
-"""Restoring a workdir (anofjax/inference.py): score settings are given at load time, not frozen in the
-checkpoint, and evaluate.py's path, `anofjax.load_scorer` and the exported file agree on them."""
+"""Restoring a workdir (anofjax/detector.py): score settings are given at load time, not frozen in the
+checkpoint, evaluate.py's path, `anofjax.load_scorer` and the exported file agree on them, and older
+layouts load through anofjax/migrate.py."""
 
 import json
 import shutil
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 import anofjax
-from anofjax import checkpoint, detectors, export, methods, scoring
+from anofjax import checkpoint, detector, experiment, export, methods, migrate, scoring
 from anofjax.methods import anofdiff
 
 
@@ -21,7 +22,7 @@ def _windows(cfg, n=6):
 
 
 def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere(smoke_run, tmp_path):
-  """K = (1, 10, 20) on a K = 10 workdir: the evaluate.py path (detectors.restore with config.eval.timesteps),
+  """K = (1, 10, 20) on a K = 10 workdir: the evaluate.py path (experiment.restore with config.eval.timesteps),
   anofjax.load_scorer(..., timesteps=...) and an export with the same timesteps give the same scores,
   and they differ from the K = 10 scores."""
   cfg, workdir, _ = smoke_run
@@ -30,7 +31,7 @@ def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere
   other = cfg.copy_and_resolve_references()
   other.unlock()
   other.eval.timesteps = (1, 10, 20)
-  via_evaluate = detectors.restore(other, workdir).score(w, "parallel", key, batch_size=n)
+  via_evaluate = experiment.restore(other, workdir).score(w, "parallel", key, batch_size=n)
   fn, params = anofjax.load_scorer(workdir, timesteps=(1, 10, 20))
   chunk_key = jax.random.fold_in(key, 0)  # score_batched's key for its first chunk
   via_load = np.asarray(jax.jit(fn)(params, w, chunk_key))
@@ -40,7 +41,7 @@ def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere
   with pytest.raises(ValueError, match="calibrated with score settings .*timesteps.: \\[1, 10, 20, 30"):
     export.export_workdir(str(wd), path, streams=n, timesteps=(1, 10, 20))  # tau of K = 10 is not K = 3's
   (wd / "online.json").write_text(json.dumps(dict(threshold=1.0, rule="max", calibration_runs=3,
-                                                  score=anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).score)))
+                                                  score=detector.load(str(wd), timesteps=(1, 10, 20)).score_settings)))
   meta = export.export_workdir(str(wd), path, streams=n, timesteps=(1, 10, 20))
   call, _ = export.load(path)
   via_export = np.asarray(call(w["force"], w["state"], w["cond"], chunk_key))
@@ -52,17 +53,19 @@ def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere
   assert not np.allclose(k10, via_load, rtol=1e-3)
 
 
-def test_load_returns_the_scorer_with_its_sizes_settings_and_no_threshold_before_calibration(smoke_run):
+def test_load_returns_the_detector_with_its_sizes_settings_and_no_threshold_before_calibration(smoke_run):
   cfg, workdir, _ = smoke_run
-  s = anofjax.inference.load(workdir)
-  assert (s.name, s.length, s.dims) == ("parallel", cfg.data.window, {"force": 6, "state": 9, "cond": 0})
-  assert s.score["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score["error"] == "norm"  # the default
+  s = detector.load(workdir)
+  assert (s.name, s.scorer, s.length, s.dims) == ("AnoF-Diff", "parallel", cfg.data.window,
+                                                  {"force": 6, "state": 9, "cond": 0})
+  assert s.scorers == ("parallel", "iterative", "paper") and s.chains == {"iterative": "iterative_windows"}
+  assert s.score_settings["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score_settings["error"] == "norm"
   assert s.threshold is None and s.calibration is None
   assert "timesteps" not in s.meta["recipe"]["hp"]  # the checkpoint stores what defines the parameters only
   with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative', 'paper'\\], not 'nope'"):
-    anofjax.inference.load(workdir, scorer="nope")
+    detector.load(workdir, scorer="nope")
   with pytest.raises(ValueError, match="unknown score setting\\(s\\) \\['k'\\]"):
-    anofjax.inference.load(workdir, k=3)
+    detector.load(workdir, k=3)
 
 
 def test_the_paper_scorer_is_the_papers_score_whatever_the_configured_one(smoke_run):
@@ -70,9 +73,9 @@ def test_the_paper_scorer_is_the_papers_score_whatever_the_configured_one(smoke_
   the parallel scorer given those settings, and not those of the parallel scorer configured otherwise."""
   cfg, workdir, _ = smoke_run
   w, key = _windows(cfg), jax.random.PRNGKey(3)
-  paper = anofjax.inference.load(workdir, scorer="paper", timesteps=(1, 2))
-  as_settings = anofjax.inference.load(workdir, timesteps=scoring.PAPER_TIMESTEPS, error="norm")
-  configured = anofjax.inference.load(workdir, timesteps=(1, 2))
+  paper = detector.load(workdir, scorer="paper", timesteps=(1, 2))
+  as_settings = detector.load(workdir, timesteps=scoring.PAPER_TIMESTEPS, error="norm")
+  configured = detector.load(workdir, timesteps=(1, 2))
   got = np.asarray(jax.jit(paper.fn)(paper.params, w, key))
   np.testing.assert_array_equal(got, np.asarray(jax.jit(as_settings.fn)(as_settings.params, w, key)))
   assert not np.allclose(got, np.asarray(jax.jit(configured.fn)(configured.params, w, key)))
@@ -84,14 +87,36 @@ def test_a_legacy_spec_with_score_settings_in_its_hp_scores_with_the_defaults():
   hp = dict(anofdiff.DEFAULTS, down_dims=[8, 16], time_embed_dim=16)
   legacy = dict(method="anofdiff", hp=dict(hp, timesteps=[1, 2], score_chunk=0, score_dtype="bfloat16"),
                 dims={"force": 2, "state": 1, "cond": 0}, length=8)
-  model = methods.from_recipe(legacy)
-  assert model.score == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.DEFAULT_TIMESTEPS))
+  model = methods.from_recipe(migrate.recipe(legacy))
+  assert model.score_settings == dict(anofdiff.SCORE_DEFAULTS, timesteps=list(scoring.DEFAULT_TIMESTEPS))
   assert model.recipe["hp"] == dict(hp, down_dims=[8, 16])
-  assert methods.from_recipe(legacy, {"timesteps": (5,)}).score["timesteps"] == [5]
+  assert methods.from_recipe(migrate.recipe(legacy), {"timesteps": (5,)}).score_settings["timesteps"] == [5]
 
 
-def test_the_package_exposes_load_scorer_and_inference_at_the_top_level():
-  assert callable(anofjax.load_scorer) and anofjax.inference.load_scorer.__module__ == "anofjax.inference"
+def test_a_recipe_from_before_res_blocks_and_prediction_were_settings_builds_the_network_of_that_time():
+  hp = {k: v for k, v in dict(anofdiff.DEFAULTS, down_dims=[8, 16], time_embed_dim=16).items()
+        if k not in ("res_blocks", "prediction")}
+  old = dict(method="anofdiff", hp=hp, dims={"force": 2, "state": 1, "cond": 0}, length=8)
+  with pytest.raises(ValueError, match=r"lacks hyper-parameter\(s\) \['prediction', 'res_blocks'\]"):
+    methods.from_recipe(old)  # nothing but migrate knows the values of that time
+  model = methods.from_recipe(migrate.recipe(old))
+  assert model.recipe["hp"]["res_blocks"] == 2 and model.recipe["hp"]["prediction"] == "eps"
+
+
+def test_an_old_config_is_read_with_the_values_of_its_time():
+  old = {"data": {"source": "sim", "task": "socket"}, "model": {"method": "conv_ae"}, "diffusion": {"num_steps": 100},
+         "eval": {"seed": 0}}
+  new = migrate.config(old)
+  assert new["data"] == {"source": "sim", "task": "socket", "sim_version": 1, "sim_noise": 1.0,
+                         "state_scaling": "minmax"}
+  assert "diffusion" not in new and old["diffusion"] == {"num_steps": 100}  # a baseline's unused section; a copy
+  anofdiff_eval = migrate.config({"data": {"source": "csv"}, "model": {"method": "anofdiff"}, "eval": {}})
+  assert anofdiff_eval["eval"]["timesteps"] == list(scoring.PAPER_TIMESTEPS) and anofdiff_eval["eval"]["error"] == "norm"
+  assert "sim_version" not in anofdiff_eval["data"]
+
+
+def test_the_package_exposes_load_scorer_and_detector_at_the_top_level():
+  assert callable(anofjax.load_scorer) and anofjax.detector.load_scorer.__module__ == "anofjax.detector"
   with pytest.raises(AttributeError, match="no attribute 'nope'"):
     anofjax.nope  # noqa: B018
 
@@ -101,25 +126,25 @@ def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_
   does not change scores) -> tau; the iterative scorer or another K -> None, not a tau of another score."""
   _, workdir, _ = smoke_run
   wd = shutil.copytree(workdir, tmp_path / "wd")
-  default = anofjax.inference.load(str(wd))
+  default = detector.load(str(wd))
   (wd / "online.json").write_text(json.dumps(dict(threshold=0.5, rule="max", calibration_runs=3,
-                                                  scorer="parallel", score=default.score)))
-  assert anofjax.inference.load(str(wd)).threshold == 0.5
-  assert anofjax.inference.load(str(wd), score_chunk=0).threshold == 0.5
-  assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20)).threshold is None
-  assert anofjax.inference.load(str(wd), scorer="iterative").threshold is None
+                                                  scorer="parallel", score=default.score_settings)))
+  assert detector.load(str(wd)).threshold == 0.5
+  assert detector.load(str(wd), score_chunk=0).threshold == 0.5
+  assert detector.load(str(wd), timesteps=(1, 10, 20)).threshold is None
+  assert detector.load(str(wd), scorer="iterative").threshold is None
   # Files written before calibrations recorded their settings, or before the error setting existed, were
   # calibrated with the paper's score (K = 10, norm), today's default: their tau holds for it, for no other.
   paper = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
-  recorded = {k: v for k, v in dict(default.score, timesteps=list(scoring.PAPER_TIMESTEPS)).items() if k != "error"}
+  recorded = {k: v for k, v in dict(default.score_settings, timesteps=list(scoring.PAPER_TIMESTEPS)).items() if k != "error"}
   for older in (dict(threshold=0.5, rule="max", calibration_runs=3), dict(threshold=0.5, scorer="parallel",
                                                                           score=recorded)):
     (wd / "online.json").write_text(json.dumps(older))
-    assert anofjax.inference.load(str(wd), **paper).threshold == 0.5
-    assert anofjax.inference.load(str(wd)).threshold == 0.5  # the default score is the paper's
-    assert anofjax.inference.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS, error="squared").threshold is None
-    assert anofjax.inference.load(str(wd), timesteps=(1, 10, 20, 30)).threshold is None
-  assert anofjax.inference.load(str(wd), scorer="paper").threshold is None  # another scorer's name
+    assert detector.load(str(wd), **paper).threshold == 0.5
+    assert detector.load(str(wd)).threshold == 0.5  # the default score is the paper's
+    assert detector.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS, error="squared").threshold is None
+    assert detector.load(str(wd), timesteps=(1, 10, 20, 30)).threshold is None
+  assert detector.load(str(wd), scorer="paper").threshold is None  # another scorer's name
 
 
 def test_a_checkpoint_that_stored_its_recipe_under_the_old_name_spec_loads_and_scores_alike(smoke_run, tmp_path):
@@ -132,7 +157,18 @@ def test_a_checkpoint_that_stored_its_recipe_under_the_old_name_spec_loads_and_s
     path.write_text(json.dumps(meta))
     (path.parent.parent / checkpoint.CHECKSUMS).unlink()  # such workdirs predate checksums too
   w, key = _windows(cfg), jax.random.PRNGKey(1)
-  old = anofjax.inference.load(str(wd))
-  new = anofjax.inference.load(workdir)
+  old = detector.load(str(wd))
+  new = detector.load(workdir)
   assert old.meta["recipe"] == new.meta["recipe"] and "spec" not in old.meta
   np.testing.assert_array_equal(np.asarray(old.fn(old.params, w, key)), np.asarray(new.fn(new.params, w, key)))
+
+
+def test_a_calibrated_detector_saves_its_threshold_which_loads_for_its_settings_only(smoke_run, tmp_path):
+  _, workdir, _ = smoke_run
+  wd = str(shutil.copytree(workdir, tmp_path / "wd"))
+  det = detector.load(wd)
+  det.calibrated(0.7, dict(threshold=0.7, rule="max", scorer=det.scorer, score=det.score_settings)).save(wd)
+  assert detector.load(wd).threshold == 0.7
+  assert detector.load(wd, timesteps=(1, 10)).threshold is None
+  with pytest.raises(ValueError, match="holds no checkpoints"):
+    det.save(str(tmp_path / "empty"))

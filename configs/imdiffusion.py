@@ -1,7 +1,0 @@
-"""The imdiffusion baseline: python train.py --config configs/imdiffusion.py:task=TASK[,smoke] (grammar in configs/base.py)"""
-
-from configs import base
-
-
-def get_config(arg: str = ""):
-  return base.get_config(arg, method="imdiffusion")
