@@ -131,13 +131,13 @@ class Detector:
   def save(self, workdir: str) -> None:
     """Write what the detector holds that the workdir's training did not: a fitted method's pickle, and
     the calibration (THRESHOLD_FILE) when it has one. A network's params are its trainer's checkpoints."""
+    if self.fitted is None and not os.path.isdir(os.path.join(workdir, "checkpoints")):
+      raise ValueError(f"{workdir} holds no checkpoints: a network is saved by its trainer (train.py)")
     os.makedirs(workdir, exist_ok=True)
     if self.fitted is not None:
       _write(fitted_path(workdir, self.recipe["method"]), lambda f: pickle.dump(
           {"method": self.recipe["method"], "fitted": self.fitted, "scaler": self.params["scaler"],
            "config": self.meta["config"], "data": self.meta.get("data")}, f), binary=True)
-    elif not os.path.isdir(os.path.join(workdir, "checkpoints")):
-      raise ValueError(f"{workdir} holds no checkpoints: a network is saved by its trainer (train.py)")
     if self.calibration is not None:
       _write(os.path.join(workdir, THRESHOLD_FILE), lambda f: json.dump(self.calibration, f, indent=1))
 

@@ -147,7 +147,8 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
                                           low_quantile, sweep=True, episode_kinds=episode_kinds,
                                           episode_magnitudes=magnitudes)
-  name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit, tag=run_tag(score, calibration_minutes))
+  name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit,
+                            tag=run_tag(score_settings, calibration_minutes))
   path = os.path.join(workdir, name)
   with workdir_lib.writing(path), open(path, "w") as f:
     json.dump(result, f, indent=1)

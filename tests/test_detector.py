@@ -172,3 +172,4 @@ def test_a_calibrated_detector_saves_its_threshold_which_loads_for_its_settings_
   assert detector.load(wd, timesteps=(1, 10)).threshold is None
   with pytest.raises(ValueError, match="holds no checkpoints"):
     det.save(str(tmp_path / "empty"))
+  assert not (tmp_path / "empty").exists()
