@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from anofjax import checkpoint, compare, configs, entries, experiment
+from anofjax import compare, configs, entries, experiment
 from anofjax.methods import anofdiff
 
 
