@@ -110,8 +110,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
                       f"{', '.join(map(str, sim.VERSIONS))} (the latest: {sim.LATEST}); see docs/data.md")
   noise = _get(config, "data.sim_noise")
   if noise is not None and noise != 1.0 and version is not None and version < 2:
-    raise ConfigError(f"config.data.sim_noise = {noise!r}: only data.sim_version=2 scales its sensor noise; "
-                      "set --config.data.sim_version=2")
+    raise ConfigError(f"config.data.sim_noise = {noise!r}: only data.sim_version >= 2 scales its sensor noise; "
+                      f"set --config.data.sim_version={sim.LATEST}")
   episodes = _get(config, "data.episodes")
   if episodes is not None and _get(config, "data.source") == "sim":
     for split in [s for s in ("train", "calibration", "validation", "test") if s in episodes]:

@@ -142,8 +142,8 @@ def _base_config(task: str, method: str) -> ml_collections.ConfigDict:
   d.source = task if task in REAL else "sim"  # simulated tasks are generated on first use and cached
   d.task = task
   if d.source == "sim":
-    d.sim_version = sim.DEFAULT  # 2: realistic pushes, sensors and anomaly kinds; 1: the first simulation (docs/data.md)
-    d.sim_noise = 1.0  # version 2: a factor on the wrist sensor's noise (robustness studies)
+    d.sim_version = sim.DEFAULT  # 3: commanded pose, observable anomalies; 2, 1: earlier simulations (docs/data.md)
+    d.sim_noise = 1.0  # versions 2 and 3: a factor on the wrist sensor's noise (robustness studies)
   d.seed = 0
   d.window = 64  # L, steps (0.64 s at 100 Hz)
   d.stride = 1

@@ -111,7 +111,7 @@ def load_splits(dc: ml_collections.ConfigDict, progress: bool = True) -> dict:
   """
   eps = load_episodes(dc, progress)
   # Kinds differ in how many windows they label (an obstruction lasts, a push passes): a file that says
-  # which share of anomalous test windows each kind takes (simulation version 2) is sampled so.
+  # which share of anomalous test windows each kind takes (simulation versions 2 and 3) is sampled so.
   out = windows.paper_splits(eps["train"], eps["calibration"], eps["test"], dc.window, dc.stride,
                              dc.n_train, dc.n_calibration, dc.n_test, dc.anomalous_fraction, dc.seed,
                              kind_shares=eps["test"].meta.get("kind_shares"), validation=eps["validation"],

@@ -60,7 +60,7 @@ def _copy(src, dst) -> str:
     ("eval.timesteps", (0, 10), "config.eval.timesteps = (0, 10): must be a non-empty tuple of integers in 1..100"),
     ("eval.error", "mse", "config.eval.error = 'mse': must be 'squared' or 'norm' (the paper's)"),
     ("model.diffuse", "both", "config.model.diffuse = 'both': must be one of ('force', 'force_state_cond', 'force_state')"),
-    ("data.sim_version", 3, "config.data.sim_version = 3: the simulation has versions 1, 2 (the latest: 2)"),
+    ("data.sim_version", 4, "config.data.sim_version = 4: the simulation has versions 1, 2, 3 (the latest: 3)"),
     ("data.sim_noise", 0.0, "config.data.sim_noise = 0.0: must be > 0"),
     ("data.state_scaling", "rank", "config.data.state_scaling = 'rank': must be one of ('minmax', 'quantile')"),
 ])
@@ -84,7 +84,7 @@ def test_a_noise_factor_on_version_1_is_refused_not_ignored(tmp_path):
 
   cfg = _config()
   cfg.data.sim_version, cfg.data.sim_noise = 1, 2.0
-  with pytest.raises(config_validation.ConfigError, match="only data.sim_version=2 scales its sensor noise"):
+  with pytest.raises(config_validation.ConfigError, match="only data.sim_version >= 2 scales its sensor noise"):
     experiment.train_and_evaluate(cfg, str(tmp_path / "wd"), progress=False)
 
 

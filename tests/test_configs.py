@@ -53,7 +53,7 @@ def test_every_method_config_takes_its_modules_defaults_and_smoke_overrides(key)
 def test_known_defaults():
   c = configs.get_config(task="socket")
   d, m = c.data, c.model
-  assert (d.source, d.sim_version, d.window, d.n_train, d.n_test) == ("sim", 2, 64, 20000, 5000)
+  assert (d.source, d.sim_version, d.window, d.n_train, d.n_test) == ("sim", 3, 64, 20000, 5000)
   assert (m.method, m.diffuse, m.down_dims, m.res_blocks) == ("anofdiff", "force", (32, 64, 128), 2)
   assert (c.diffusion.num_steps, c.diffusion.beta_schedule, c.diffusion.prediction) == (100, "cosine", "eps")
   assert (c.train.steps, c.train.batch_size, c.train.learning_rate, c.train.ema_decay) == (3000, 64, 1e-3, 0.995)

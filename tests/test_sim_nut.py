@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from anofjax.sim import robot, runner
+from anofjax.sim import robot, runner, version2
 from anofjax.sim.tasks import base
-from anofjax.sim.tasks.nut import GAP, NUT_H, NutTightening
+from anofjax.sim.tasks.nut import GAP, NUT_H, NutTightening, _backlash
 
 TASK = NutTightening()
 IMP = robot.Impedance()
@@ -73,6 +73,24 @@ def test_seized_nut_saturates_the_torque_at_the_clamp_and_is_labelled():
   # A normal run of the same nut never comes near the clamp.
   _, _, normal = _episode(0)
   assert np.abs(normal.force[:, 5]).max() < p["final_torque"] + 0.3 < IMP.torque_clamp - 2
+
+
+@pytest.mark.parametrize("seed", [2, 4, 7])
+def test_loose_nut_releases_the_socket_on_the_lift_in_version_3(seed):
+  rng = np.random.default_rng(seed)
+  p, an = version2.sample(TASK, TASK.sample(rng), rng, "missing")
+  # Tight-nut targets whose planned back-off is wider than the free play: version 2 turned the socket onto
+  # the loose nut's far corners and the lift dragged it (a 16-23 N pull here, and a protective stop).
+  assert TASK.wind_up(p) > 2 * _backlash() + 0.03
+  rec = runner.run_episode(TASK, dict(p, version=3), an, rng, version=2)
+  _, _, _, t3, t4 = TASK.phases(p)
+  fz = rec.force[:, 2]
+  # Normal lifts dip below the free-air level by the cable's pull and drift only (< 3 N).
+  assert fz[:10].mean() - fz[_at(t3):_at(t4)].min() < 5.0
+  assert not rec.info["stopped"]
+  # The socket is left centred on the nut, not wedged against its corners one backlash off.
+  socket = np.arctan2(-rec.state[-1, 4], rec.state[-1, 3])
+  assert abs(np.angle(np.exp(1j * (socket - rec.info["nut_angle"])))) < 0.2 * _backlash()
 
 
 def _push_episode(kind, accept):

@@ -44,7 +44,7 @@ def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | Non
          progress: bool = True, version: int = sim.DEFAULT, noise: float = 1.0) -> dict[str, episodes_lib.Episodes]:
   """{split: Episodes} for a simulated task, generating and caching the files on first use.
 
-  noise: version 2: a factor on the sensor noise's std (the same episodes otherwise).
+  noise: versions 2 and 3: a factor on the sensor noise's std (the same episodes otherwise).
   """
   from anofjax.sim import generate  # imported lazily: MuJoCo is only needed to generate
 

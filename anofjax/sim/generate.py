@@ -21,7 +21,7 @@ import tqdm
 
 from anofjax import sim
 from anofjax.data import episodes as episodes_lib
-from anofjax.sim import numerics, runner, version2
+from anofjax.sim import numerics, runner, version2, version3
 from anofjax.sim import tasks as tasks_lib
 from anofjax.sim.tasks import base
 
@@ -29,7 +29,7 @@ from anofjax.sim.tasks import base
 VERSIONS, LATEST, DEFAULT = sim.VERSIONS, sim.LATEST, sim.DEFAULT
 MAX_ATTEMPTS = 20
 # Mix of anomaly kinds among anomalous episodes, per version.
-ANOMALY_MIX = {1: {"push": 0.5, "push_state": 0.2, "obstruction": 0.3}, 2: version2.MIX}
+ANOMALY_MIX = {1: {"push": 0.5, "push_state": 0.2, "obstruction": 0.3}, 2: version2.MIX, 3: version3.MIX}
 
 
 def check_version(version: int) -> int:
@@ -50,7 +50,9 @@ def simulate_one(task_name: str, kind: str, seed: int, index: int, version: int 
                  noise: float = 1.0) -> dict:
   """Simulate episode `index` of kind `kind`; re-draw (new attempt) on divergence.
 
-  noise: version 2: a factor on the sensor noise's std; the physics and every draw stay the same.
+  noise: versions 2 and 3: a factor on the sensor noise's std; the physics and every draw stay the same.
+  Version 3 records the anomaly's physical magnitude (version3.magnitude) and re-draws an episode whose
+  magnitude is below its kind's floor (Task.floor_v3).
   """
   task = tasks_lib.get(task_name)
   last = None
@@ -58,7 +60,7 @@ def simulate_one(task_name: str, kind: str, seed: int, index: int, version: int 
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, attempt]))
     params = task.sample(rng)
     if version >= 2:
-      params, anomaly = version2.sample(task, params, rng, kind)
+      params, anomaly = (version3 if version >= 3 else version2).sample(task, params, rng, kind)
       params["sensor"]["noise"] = noise
     else:
       anomaly = base.sample_anomaly(task, params, rng, kind)
@@ -76,8 +78,15 @@ def simulate_one(task_name: str, kind: str, seed: int, index: int, version: int 
       last = RuntimeError(f"normal episode {index} tripped the protective stop")
       continue
     a = rec.anomaly
+    magnitude = a.magnitude
+    if version >= 3 and kind != "normal":
+      magnitude = version3.magnitude(task, params, a, rec.info)
+      floor, unit, what = task.floor_v3[kind]
+      if magnitude < floor:
+        last = RuntimeError(f"{kind} episode {index}: {what} {magnitude:.3g} {unit} is below the floor {floor:g}")
+        continue
     return dict(force=rec.force, state=rec.state, cond=rec.cond, label=rec.label, kind=kind,
-                onset=a.onset, duration=a.duration, magnitude=a.magnitude,
+                onset=a.onset, duration=a.duration, magnitude=magnitude,
                 info=dict(rec.info, index=index, attempt=attempt))
   raise RuntimeError(f"{task_name} episode {index} ({kind}) failed {MAX_ATTEMPTS} times: {last}")
 
@@ -133,10 +142,10 @@ def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers
       on the CPU: unless this process started on the reference platform (sim/numerics.py), they run
       in a process started on it, even where workers=1.
     version: of the simulation (VERSIONS).
-    noise: version 2: a factor on the sensor noise (simulate_one).
+    noise: versions 2 and 3: a factor on the sensor noise (simulate_one).
   """
   if noise != 1.0 and version < 2:
-    raise ValueError(f"data.sim_noise={noise}: only simulation version 2 scales its sensor noise")
+    raise ValueError(f"data.sim_noise={noise}: only simulation versions 2 and 3 scale their sensor noise")
   if not noise > 0:
     raise ValueError(f"data.sim_noise={noise}: must be > 0")
   task = tasks_lib.get(task_name)
@@ -152,10 +161,13 @@ def generate(task_name: str, n_normal: int, n_anomalous: int, seed: int, workers
   bar.close()
   meta = dict(
       task=task_name, rate_hz=runner.RATE_HZ, generator="anofjax.sim", generator_version=version,
-      seed=seed, force_names=list(runner.FORCE_NAMES), state_names=list(task.state_names),
+      seed=seed, force_names=list(runner.FORCE_NAMES),
+      state_names=list(version3.state_names(task) if version >= 3 else task.state_names),
       cond_names=list(task.cond_names), platform=numerics.name(),
       kinds={k: kinds.count(k) for k in dict.fromkeys(kinds)},
       episodes=[r["info"] for r in recs])
-  if version >= 2:
+  if version >= 3:
+    meta.update(kind_shares=dict(task.test_shares_v3), noise=noise, magnitude_floor=version3.floors(task))
+  elif version >= 2:
     meta.update(kind_shares=dict(task.test_shares), noise=noise)
   return episodes_lib.concatenate(recs, meta)

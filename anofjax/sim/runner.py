@@ -14,6 +14,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from anofjax.data import rotations
 from anofjax.sim import sensor
 
 PHYSICS_DT = 0.001
@@ -27,6 +28,7 @@ FORCE_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 KINDS = ("normal", "push", "push_state", "obstruction", "missing")
 PUSHES = ("push", "push_state")
 STOP_DWELL = 0.02  # s the wrench must stay over a limit before the protective stop: not one noisy sample
+GRIPPER_SPEED = 0.1  # m/s, finger speed of version 3's gripper
 
 
 class Diverged(RuntimeError):
@@ -126,13 +128,42 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, geom: int, bodies: set[
   return False
 
 
+class Commanded:
+  """The commanded tool pose relative to the task's object: the tool site where the joints would be at
+  their setpoints (forward kinematics of data.ctrl on a copy), in the object site's frame; [9]."""
+
+  def __init__(self, model: mujoco.MjModel, tool_site: str, object_site: str):
+    self.model, self.shadow = model, mujoco.MjData(model)
+    self.tool, self.object = model.site(tool_site).id, model.site(object_site).id
+
+  def __call__(self, data: mujoco.MjData) -> np.ndarray:
+    sh = self.shadow
+    sh.qpos[:] = data.qpos
+    sh.qpos[:6] = data.ctrl[:6]
+    sh.mocap_pos[:], sh.mocap_quat[:] = data.mocap_pos, data.mocap_quat
+    mujoco.mj_kinematics(self.model, sh)
+    return rotations.relative_pose(sh.site_xpos[self.tool], sh.site_xmat[self.tool].reshape(3, 3),
+                                   data.site_xpos[self.object], data.site_xmat[self.object].reshape(3, 3))
+
+
+def gripper_step(width: float | None, command: float, target: float) -> np.ndarray:
+  """[2] (command, width) of a gripper whose fingers move towards `target` at GRIPPER_SPEED."""
+  if width is None:
+    return np.array([command, target])
+  step = GRIPPER_SPEED / RATE_HZ
+  return np.array([command, width + np.clip(target - width, -step, step)])
+
+
 def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, version: int = 1) -> Recording:
   """Simulate one episode of `task` with `params` (from `task.sample`) and `anomaly`.
 
   Version 2 reads from `params`: "stop" ([force N, torque Nm, keep], the protective stop: past either
   limit on the robot's own tared wrist reading for STOP_DWELL, the robot holds still for the rest of the
   episode, as a cobot that waits for its operator, keeping the share `keep` of its tracking error, so of
-  the force it pressed with) and "sensor" (`sensor.sample_v2`).
+  the force it pressed with) and "sensor" (`sensor.sample_v2`). Version 3 records the commanded pose
+  (`Commanded`) and the gripper (`Task.gripper`) beside the measured pose in the state, keeps the
+  gripper as it was when the protective stop held the robot, and puts into `info` the peak true wrist
+  force and torque over the labelled steps ("peak_force", "peak_torque").
 
   Raises:
     Diverged: the physics became invalid; the caller re-draws the episode.
@@ -162,12 +193,16 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, 
   ft = model.site("ft").id
   rot, pos, speed = np.zeros((n_rec, 3, 3)), np.zeros((n_rec, 3)), np.zeros(n_rec)
   limits = np.asarray(params["stop"], float) if version >= 2 else None
-  stop = dict(over=0, hold=None, t=-1.0)
+  stop = dict(over=0, hold=None, t=-1.0, eq=None)
+  commanded = Commanded(model, "tcp", task.reference_site) if version >= 3 else None
+  grip = None
 
   def step(t: float) -> np.ndarray:
     controller(t, model, data)
     if stop["hold"] is not None:
       data.ctrl[:6] = stop["hold"]
+      if stop["eq"] is not None:  # the program halted: the gripper stays as it was
+        data.eq_active[:] = stop["eq"]
     f = push_force(anomaly, t)
     data.xfrc_applied[pushed[0]] = 0.0
     if f is not None:
@@ -210,11 +245,20 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, 
         if stop["over"] * PHYSICS_DT >= STOP_DWELL:
           q = data.qpos[:6]
           stop["hold"], stop["t"] = q + limits[2] * (data.ctrl[:6] - q), t
+          if version >= 3:
+            stop["eq"] = data.eq_active.copy()
     force[i] = acc / sub - tare
     rot[i], pos[i] = data.site_xmat[ft].reshape(3, 3), data.site_xpos[ft]
     speed[i] = np.linalg.norm(data.qvel[:3])
     label[i] = active
     s, c = task.observe(model, data, params)
+    if version >= 3:
+      t_program = stop["t"] if stop["hold"] is not None else i / RATE_HZ
+      parts = [s, commanded(data)]
+      if task.grips:
+        grip = gripper_step(None if grip is None else grip[1], *task.gripper(model, data, params, t_program))
+        parts.append(grip)
+      s = np.concatenate(parts)
     state.append(s)
     cond.append(c)
     if data.warning.number[mujoco.mjtWarning.mjWARN_BADQACC] > 0 or not np.all(np.isfinite(force[i])):
@@ -222,6 +266,11 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, 
     if np.abs(force[i, :3]).max() > DIVERGED_FORCE:
       raise Diverged(f"{task.name}: |F| = {np.abs(force[i, :3]).max():.0f} N at t={i / RATE_HZ:.2f}s")
 
+  info = {}
+  if version >= 3:
+    on = label.astype(bool)
+    info.update(peak_force=float(np.linalg.norm(force[on, :3], axis=1).max()) if on.any() else 0.0,
+                peak_torque=float(np.linalg.norm(force[on, 3:], axis=1).max()) if on.any() else 0.0)
   if version >= 2:
     force = sensor.record_v2(force, rot, pos, speed, RATE_HZ, params["sensor"], rng)
   else:
@@ -230,7 +279,7 @@ def run_episode(task, params: dict, anomaly: Anomaly, rng: np.random.Generator, 
   cond = np.asarray(cond, np.float64).reshape(n_rec, -1)
   if not (np.all(np.isfinite(state)) and np.all(np.isfinite(cond))):
     raise Diverged(f"{task.name}: non-finite state")
-  info = dict(task.info(model, data, params))
+  info.update(task.info(model, data, params))
   if version >= 2:
     info.update(stopped=float(stop["hold"] is not None), t_stop=stop["t"])
   return Recording(force.astype(np.float32), state.astype(np.float32), cond.astype(np.float32), label,

@@ -40,6 +40,17 @@ class Task:
   push_range: tuple[float, float] = (2.0, 20.0)
   push_state_range: tuple[float, float] = (5.0, 15.0)
   test_shares: dict = {"push": 0.25, "push_state": 0.25, "obstruction": 0.25, "missing": 0.25}
+  # Version 3 (sim/version3.py). The site the state's poses are relative to (observe's object site),
+  # and whether the task grips (the state then ends with the gripper's command and width).
+  reference_site: str = ""
+  grips: bool = False
+  # Each kind's physical magnitude floor, (value, unit, what it measures), above the normal variability
+  # of the channels the kind shows in at its phase (docs/data.md); the ranges pushes draw from (N:
+  # log-uniform for pushes, uniform for contact-like pushes in free motion) start at their floors.
+  floor_v3: dict = {}
+  push_range_v3: tuple[float, float] = (5.0, 30.0)
+  push_state_range_v3: tuple[float, float] = (5.0, 15.0)
+  test_shares_v3: dict = {"push": 0.25, "push_state": 0.25, "obstruction": 0.25, "missing": 0.25}
 
   # --- per-episode randomness -----------------------------------------------------------------
   def sample(self, rng: np.random.Generator) -> dict:
@@ -98,6 +109,19 @@ class Task:
   def vary(self, params: dict, rng: np.random.Generator) -> dict:
     """Version 2: `params` with more normal variety (wider ranges than version 1 draws); default: as is."""
     return params
+
+  def vary_v3(self, params: dict, rng: np.random.Generator) -> dict:
+    """Version 3: `params` (already varied by `vary`) with version 3's normal variety; default: as is."""
+    return params
+
+  def expected_contact(self, params: dict) -> float:
+    """Version 3: the magnitude, in floor_v3["missing"]'s unit, of the contact `missing` removes."""
+    raise NotImplementedError
+
+  def gripper(self, model: mujoco.MjModel, data: mujoco.MjData, params: dict, t: float) -> tuple[float, float]:
+    """Version 3, tasks that grip: (command: 1 closed / 0 open, the width (m) the fingers move to) at
+    program time t (s; a stopped robot's program stays at the time it stopped)."""
+    raise NotImplementedError
 
   def missing(self, params: dict, rng: np.random.Generator) -> dict:
     """Version 2: `params` of the same episode without the contact the task expects (the object is not

@@ -17,7 +17,11 @@ The robot starts with the socket over the nut, presses down lightly, turns the s
 axis through the angle that brings the nut to the sampled final torque (turn-of-nut tightening: the
 angle follows from the joint's torque-angle slope; the robot does not close a loop on the torque, so a
 seized nut is still turned into the clamp), holds, turns back by the wind-up so the socket comes free,
-lifts it off and waits in free air.
+lifts it off and waits in free air. Version 1 and 2 turn back by the wind-up the target torque would
+give; version 3 by the wind-up the robot finds at the end of the hold (`_measured_wind_up`), so a loose
+nut that never built torque is released too, where version 2 turned the socket past its backlash onto the
+nut's far corners and the lift dragged the wedged socket (Fz down to -9 to -23 N and a protective stop
+in 13 of 20 loose nuts).
 
 State: the TCP (socket centre at the nut's top face) pose relative to the bolt seat. Condition: the bolt
 seat pose in the robot (world) frame, constant over the episode.
@@ -84,6 +88,13 @@ class NutTightening(Task):
   push_range = (0.2, 2.0)
   push_state_range = (0.3, 1.5)
   test_shares = {"push": 0.35, "push_state": 0.15, "obstruction": 0.1, "missing": 0.4}
+  reference_site = "bolt"
+  # Normal runs press 2-10 N and tighten to 2-6.5 Nm; noise, drift and the lift wobble by <= 1.7 N.
+  floor_v3 = {"push": (5.0, "N", "peak push force"), "push_state": (5.0, "N", "peak push force"),
+              "obstruction": (2.0, "Nm", "peak wrist torque while the nut is seized"),
+              "missing": (2.0, "Nm", "tightening torque the loose nut never builds")}
+  push_range_v3 = (5.0, 20.0)
+  push_state_range_v3 = (5.0, 12.0)
 
   def sample(self, rng):
     rundown = float(rng.uniform(0.25, 0.6))  # Nm, friction torque of the unloaded nut
@@ -108,6 +119,15 @@ class NutTightening(Task):
     return dict(p, final_torque=float(rng.uniform(2.0, 6.5)), speed=float(rng.uniform(0.3, 1.3)),
                 press=float(rng.uniform(0.001, 0.005)))
 
+  def vary_v3(self, p, rng):
+    # Stiffer and softer joints, more or less run-down friction.
+    k_total = float(rng.uniform(1.6, 5.0))
+    return dict(p, k_total=k_total, stiffness=k_total / (1.0 + p["friction"]),
+                rundown=float(rng.uniform(0.2, 0.8)))
+
+  def expected_contact(self, p):
+    return p["final_torque"]
+
   # --- geometry and timing ------------------------------------------------------------------------
   def tcp_offset(self, p):
     return 2 * PLATE_H + EXT + 2 * CEIL_T
@@ -117,7 +137,10 @@ class NutTightening(Task):
     return (p["final_torque"] - p["rundown"]) / p["k_total"]
 
   def wind_up(self, p):
-    """Socket rotation (rad) beyond the nut's at the final torque: backlash, contact and controller."""
+    """Socket rotation (rad) beyond the nut's at the final torque: backlash, contact and controller.
+
+    The planned back-off; version 3 backs off by what it measures instead (`_measured_wind_up`).
+    """
     return _backlash() + p["final_torque"] * (1.0 / SOCKET_STIFFNESS + 1.0 / robot.Impedance().kp_rot)
 
   def turn_angle(self, p):
@@ -202,14 +225,18 @@ class NutTightening(Task):
     return robot.scene_xml(self.name, world, body, acts, extra)
 
   # --- motion ---------------------------------------------------------------------------------------
-  def _setpoints(self, p):
-    """Waypoints of the TCP as (t, [x, y, z, rx, ry, rz]) in recording time."""
+  def _setpoints(self, p, back_off=None):
+    """Waypoints of the TCP as (t, [x, y, z, rx, ry, rz]) in recording time.
+
+    back_off: the socket's turn back (rad) after the hold; None: the planned wind-up (`wind_up`).
+    """
     pos, mat = self._bolt_frame(p)
     axis = mat[:, 2]
     top = pos + axis * 2 * NUT_H
     rot = np.asarray(p["bolt_rot"], float)
     turn = np.array([0, 0, 0, 0, 0, -self.turn_angle(p)])  # clockwise from above: right-hand thread
-    back = np.array([0, 0, 0, 0, 0, self.wind_up(p)])  # centres the socket in its backlash: no torque
+    # Centres the socket in its backlash: no torque.
+    back = np.array([0, 0, 0, 0, 0, self.wind_up(p) if back_off is None else back_off])
     start = np.concatenate([top + GAP * axis, rot])
     pressed = np.concatenate([top - p["press"] * axis, rot])
     lifted = np.concatenate([top + LIFT * axis, rot])
@@ -222,16 +249,45 @@ class NutTightening(Task):
     data.qpos[:6] = q
     data.ctrl[:6] = q
 
+  def _measured_wind_up(self, data):
+    """Back-off (rad) that centres the socket on the nut as the robot finds it at the end of the hold.
+
+    The socket leads the nut by the backlash plus the walls' deflection under the torque it holds, and
+    the robot's command leads the socket by the controller's own deflection (its tracking error): turning
+    the command back by their sum leaves the socket centred with no torque. A normal nut holds about its
+    final torque, so this is about `wind_up`; a loose nut holds only its run-down friction, and backing
+    off by the full `wind_up` would turn the socket past its backlash onto the nut's far corners.
+    """
+    rz = robot.JOINTS.index("rz")
+    torque = -data.actuator_force[rz]  # the tightening (clockwise) torque the robot holds
+    lag = data.qpos[rz] - data.ctrl[rz]  # how far the socket trails its clockwise command
+    return _backlash() + torque / SOCKET_STIFFNESS + lag
+
   def controller(self, model, p):
-    track = robot.Track(self._setpoints(p), self.duration(p),
-                        offset=np.array([0, 0, self.tcp_offset(p), 0, 0, 0]))
+    offset = np.array([0, 0, self.tcp_offset(p), 0, 0, 0])
+    track = robot.Track(self._setpoints(p), self.duration(p), offset=offset)
     jnt = model.joint("nut").id
     qadr, dof = model.jnt_qposadr[jnt], model.jnt_dofadr[jnt]
     preload_friction = p["friction"] * p["stiffness"]
 
+    if p.get("version", 2) < 3:
+      def control(t, model, data):
+        data.ctrl[:6] = track(t)
+        # Thread and under-head friction grow with the preload, i.e. with the elastic torque.
+        model.dof_frictionloss[dof] = p["rundown"] + preload_friction * max(data.qpos[qadr], 0.0)
+
+      return control
+
+    # Version 3: at the end of the hold the robot re-plans its back-off (and the lift after it) from the
+    # wind-up it measures; up to then the plan is version 2's.
+    t_hold = self.phases(p)[2]
+    plan = [track]
+
     def control(t, model, data):
-      data.ctrl[:6] = track(t)
-      # Thread and under-head friction grow with the preload, i.e. with the elastic torque.
+      if t >= t_hold and plan[0] is track:
+        plan[0] = robot.Track(self._setpoints(p, self._measured_wind_up(data)), self.duration(p),
+                              offset=offset)
+      data.ctrl[:6] = plan[0](t)
       model.dof_frictionloss[dof] = p["rundown"] + preload_friction * max(data.qpos[qadr], 0.0)
 
     return control

@@ -17,6 +17,7 @@ from anofjax.sim import robot
 from anofjax.sim.tasks.base import Task
 
 PALM_H = 0.02  # half-height of the palm box
+OPEN_WIDTH = 0.085  # m, the gripper's fingers fully open
 
 
 class Placement(Task):
@@ -28,6 +29,14 @@ class Placement(Task):
   push_range = (3.0, 28.0)
   push_state_range = (5.0, 18.0)
   test_shares = {"push": 0.32, "push_state": 0.33, "obstruction": 0.25, "missing": 0.1}
+  reference_site = "goal"
+  grips = True
+  # Normal runs feel 3-24 N at set-down; a carried bottle's inertia and the sensor wobble by <= 2.5 N.
+  floor_v3 = {"push": (7.5, "N", "peak push force"), "push_state": (7.5, "N", "peak push force"),
+              "obstruction": (8.0, "N", "peak wrist force while obstructed"),
+              "missing": (3.0, "N", "set-down force the bottle would have given: weight + press")}
+  push_range_v3 = (7.5, 30.0)
+  push_state_range_v3 = (7.5, 18.0)
 
   def sample(self, rng):
     radius = float(rng.uniform(0.03, 0.04))
@@ -46,6 +55,23 @@ class Placement(Task):
         press=float(rng.uniform(0.002, 0.005)),  # m below contact: ~4-10 N press
         hold=float(rng.uniform(0.3, 0.7)), retreat=float(rng.uniform(0.8, 1.2)),
     )
+
+  def vary_v3(self, p, rng):
+    # Bottles of 0.2-1.2 kg, set down at 0.6-1.6 s with a 3-12 N press, on more or less slippery tables.
+    return dict(p, mass=float(rng.uniform(0.2, 1.2)), press=float(rng.uniform(0.0015, 0.006)),
+                descend=float(rng.uniform(0.6, 1.6)), friction=float(rng.uniform(0.3, 1.2)))
+
+  def expected_contact(self, p):
+    return p["mass"] * 9.81 + robot.Impedance().kp_lin * p["press"]
+
+  def release_time(self, p) -> float:
+    return 0.4 + p["move"] + p["descend"] + p["hold"] + 0.1
+
+  def gripper(self, model, data, p, t):
+    # Closed until the release; closed on the bottle it stops at its diameter, on nothing at zero.
+    if t < self.release_time(p):
+      return 1.0, 0.0 if p.get("missing") else 2 * p["radius"]
+    return 0.0, OPEN_WIDTH
 
   def tcp_offset(self, p):
     return 2 * PALM_H + 2 * p["half_h"]

@@ -58,6 +58,13 @@ class Prying(Task):
   push_range = (20.0, 100.0)
   push_state_range = (30.0, 60.0)
   test_shares = {"push": 0.35, "push_state": 0.2, "obstruction": 0.4, "missing": 0.05}
+  reference_site = "under"
+  # Normal runs pull 15-45 N on the nails; noise, drift and motion wobble by <= 2.4 N in free motion.
+  floor_v3 = {"push": (15.0, "N", "peak push force"), "push_state": (15.0, "N", "peak push force"),
+              "obstruction": (20.0, "N", "peak wrist force while obstructed"),
+              "missing": (12.0, "N", "holding force of the nails that were already pulled")}
+  push_range_v3 = (15.0, 80.0)
+  push_state_range_v3 = (15.0, 45.0)
 
   def sample(self, rng):
     mass = float(rng.uniform(0.22, 0.42))  # pine, 20 x 9 x 3 cm
@@ -91,6 +98,14 @@ class Prying(Task):
         # Which free motion a state-dependent push hits: 0 the approach, 1 the withdrawal.
         free_phase=float(rng.integers(2)),
     )
+
+  def vary_v3(self, p, rng):
+    # Faster and slower raises, wetter and drier wood, more or less damped nails.
+    return dict(p, speed=float(rng.uniform(0.02, 0.04)), friction=float(rng.uniform(0.3, 0.9)),
+                damping=float(rng.uniform(3.0, 40.0)))
+
+  def expected_contact(self, p):
+    return p["strength"]
 
   # --- timing --------------------------------------------------------------------------------------
   def _times(self, p):

@@ -65,6 +65,13 @@ class SocketMating(Task):
   stop_torque = (1.5, 3.0)  # ... and <= 0.6 Nm
   push_range = (2.0, 20.0)
   push_state_range = (4.0, 20.0)
+  reference_site = "bolt"
+  # Normal runs press 4-12 N, up to 45 N on failed tries; noise and drift wobble by <= 1.4 N in the air.
+  floor_v3 = {"push": (5.0, "N", "peak push force"), "push_state": (5.0, "N", "peak push force"),
+              "obstruction": (10.0, "N", "peak wrist force while obstructed"),
+              "missing": (3.0, "N", "press the nut would have taken beyond the fixture block's")}
+  push_range_v3 = (5.0, 30.0)
+  push_state_range_v3 = (5.0, 20.0)
 
   def sample(self, rng):
     bolt = [float(rng.uniform(-0.12, 0.12)), float(rng.uniform(-0.12, 0.12))]
@@ -96,6 +103,21 @@ class SocketMating(Task):
         press=float(rng.uniform(0.002, 0.005)),  # m below the seated height: ~4-10 N seating press
         hold=float(rng.uniform(1.0, 2.0)),
     )
+
+  def vary_v3(self, p, rng):
+    # Numerous failed attempts (half the runs fail at least once, some three times), lighter and harder
+    # search presses, oilier and drier threads, slower and faster descents, lighter and firmer seating.
+    n_fail = int(rng.choice(4, p=[0.45, 0.3, 0.15, 0.1]))
+    mags = sorted(rng.uniform(0.0029, 0.0045, n_fail), reverse=True) + [float(rng.uniform(0.0, 0.0009)),
+                                                                        float(rng.uniform(0.0, 0.0005))]
+    angles = rng.uniform(-np.pi, np.pi, len(mags))
+    return dict(p, n_fail=n_fail, offsets=[[float(m * np.cos(a)), float(m * np.sin(a))] for m, a in zip(mags, angles)],
+                search_force=float(rng.uniform(5.0, 12.0)), friction=float(rng.uniform(0.1, 0.5)),
+                speed=float(rng.uniform(0.008, 0.025)), press=float(rng.uniform(0.002, 0.006)))
+
+  def expected_contact(self, p):
+    # Without the nut the socket lands on the fixture block NUT_H - DEPTH (2 mm) lower and presses less.
+    return robot.Impedance().kp_lin * min(p["press"], NUT_H - DEPTH)
 
   # --- geometry / timing helpers ------------------------------------------------------------------
   def nut_top(self, p) -> float:
