@@ -15,9 +15,14 @@ from anofjax.methods import anofdiff
 
 
 def _windows(cfg, n=6):
+  """Random windows of the smoke run's channels (placement: no cond; the state its simulation version records)."""
+  from anofjax.sim import tasks, version3
+
   rng = np.random.default_rng(0)
+  task = tasks.get(cfg.data.task)
+  state = len(version3.state_names(task) if cfg.data.sim_version >= 3 else task.state_names)
   return {"force": rng.standard_normal((n, cfg.data.window, 6)).astype(np.float32),
-          "state": rng.standard_normal((n, cfg.data.window, 9)).astype(np.float32),
+          "state": rng.standard_normal((n, cfg.data.window, state)).astype(np.float32),
           "cond": np.zeros((n, 0), np.float32)}
 
 

@@ -159,8 +159,9 @@ def test_load_scorer_round_trip_reproduces_the_evaluation_scores(smoke_run):
   restored = checkpoint.restore(workdir)
   assert restored["meta"]["recipe"]["length"] == cfg.data.window
   rng = np.random.default_rng(0)
+  dims = restored["meta"]["recipe"]["dims"]
   w = {"force": rng.standard_normal((3, cfg.data.window, 6)).astype(np.float32),
-       "state": rng.standard_normal((3, cfg.data.window, 9)).astype(np.float32),
+       "state": rng.standard_normal((3, cfg.data.window, dims["state"])).astype(np.float32),
        "cond": np.zeros((3, 0), np.float32)}
   a = jax.jit(fn)(params, w, jax.random.PRNGKey(0))
   spec = anofdiff.make_spec(restored["meta"]["recipe"]["hp"], restored["meta"]["recipe"]["dims"], cfg.data.window)

@@ -54,7 +54,9 @@ def sample(task, params: dict, rng: np.random.Generator, kind: str) -> tuple[dic
       magnitude = float(rng.uniform(*task.push_state_range_v3))
     return params, dataclasses.replace(a, magnitude=magnitude)
   if kind == "obstruction":
-    return params, version2.sample_obstruction(task, params, rng)
+    a = version2.sample_obstruction(task, params, rng)
+    lo, hi = task.obstruction_range_v3
+    return params, dataclasses.replace(a, magnitude=lo + (hi - lo) * a.magnitude)
   if kind == "missing":
     expected = float(task.expected_contact(params))
     return dict(task.missing(params, rng), expected=expected), version2.sample_missing(task, params)

@@ -50,6 +50,7 @@ class Task:
   floor_v3: dict = {}
   push_range_v3: tuple[float, float] = (5.0, 30.0)
   push_state_range_v3: tuple[float, float] = (5.0, 15.0)
+  obstruction_range_v3: tuple[float, float] = (0.0, 1.0)  # of Anomaly.magnitude: where the obstacle stands
   test_shares_v3: dict = {"push": 0.25, "push_state": 0.25, "obstruction": 0.25, "missing": 0.25}
 
   # --- per-episode randomness -----------------------------------------------------------------

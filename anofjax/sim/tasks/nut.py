@@ -95,6 +95,7 @@ class NutTightening(Task):
               "missing": (2.0, "Nm", "tightening torque the loose nut never builds")}
   push_range_v3 = (5.0, 20.0)
   push_state_range_v3 = (5.0, 12.0)
+  test_shares_v3 = {"push": 0.4, "push_state": 0.38, "obstruction": 0.05, "missing": 0.17}
 
   def sample(self, rng):
     rundown = float(rng.uniform(0.25, 0.6))  # Nm, friction torque of the unloaded nut

@@ -35,8 +35,10 @@ class Placement(Task):
   floor_v3 = {"push": (7.5, "N", "peak push force"), "push_state": (7.5, "N", "peak push force"),
               "obstruction": (8.0, "N", "peak wrist force while obstructed"),
               "missing": (3.0, "N", "set-down force the bottle would have given: weight + press")}
-  push_range_v3 = (7.5, 30.0)
-  push_state_range_v3 = (7.5, 18.0)
+  push_range_v3 = (10.0, 60.0)
+  push_state_range_v3 = (10.0, 30.0)
+  obstruction_range_v3 = (0.4, 1.0)  # the block stands at least 40 % of the way up to the bottle
+  test_shares_v3 = {"push": 0.4, "push_state": 0.29, "obstruction": 0.05, "missing": 0.26}
 
   def sample(self, rng):
     radius = float(rng.uniform(0.03, 0.04))

@@ -63,8 +63,9 @@ class Prying(Task):
   floor_v3 = {"push": (15.0, "N", "peak push force"), "push_state": (15.0, "N", "peak push force"),
               "obstruction": (20.0, "N", "peak wrist force while obstructed"),
               "missing": (12.0, "N", "holding force of the nails that were already pulled")}
-  push_range_v3 = (15.0, 80.0)
-  push_state_range_v3 = (15.0, 45.0)
+  push_range_v3 = (25.0, 150.0)
+  push_state_range_v3 = (25.0, 60.0)
+  test_shares_v3 = {"push": 0.4, "push_state": 0.4, "obstruction": 0.15, "missing": 0.05}
 
   def sample(self, rng):
     mass = float(rng.uniform(0.22, 0.42))  # pine, 20 x 9 x 3 cm

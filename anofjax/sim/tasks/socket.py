@@ -72,6 +72,7 @@ class SocketMating(Task):
               "missing": (3.0, "N", "press the nut would have taken beyond the fixture block's")}
   push_range_v3 = (5.0, 30.0)
   push_state_range_v3 = (5.0, 20.0)
+  test_shares_v3 = {"push": 0.05, "push_state": 0.38, "obstruction": 0.4, "missing": 0.17}
 
   def sample(self, rng):
     bolt = [float(rng.uniform(-0.12, 0.12)), float(rng.uniform(-0.12, 0.12))]
