@@ -1,4 +1,6 @@
 import collections
+import importlib.util
+import os
 
 import jax
 import pytest
@@ -7,6 +9,15 @@ import pytest
 # jitted function's name: a public stand-in for the private `jitted._cache_size()`.
 BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 _compiles = collections.Counter()  # per "jit(NAME)", since the current test started
+
+
+def load_script(relpath: str):
+  """A script of the repository as a module (scripts/ and bench/ are not packages): e.g. "bench/speed.py"."""
+  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), relpath)
+  spec = importlib.util.spec_from_file_location(os.path.splitext(os.path.basename(relpath))[0], path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
 
 
 def _count_compile(event: str, duration_secs: float, fun_name: str = "", **kwargs) -> None:

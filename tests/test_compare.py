@@ -1,24 +1,19 @@
 """The comparison command: every method through one interface, mean ± std tables, speed table."""
 
 import csv
-import importlib.util
 import json
 import os
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 from anofjax import compare, configs, entries, experiment
 from anofjax.methods import anofdiff
 
 
 def _bench_speed():
-  """bench/speed.py, the speed table's script (bench/ is not a package)."""
-  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench", "speed.py")
-  spec = importlib.util.spec_from_file_location("bench_speed", path)
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
+  return load_script("bench/speed.py")
 
 
 def test_iforest_detector_fits_saves_restores_and_scores_the_same(tmp_path):

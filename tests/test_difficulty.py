@@ -3,13 +3,13 @@
 Smoke data and a short Conv AE only (the numbers mean nothing here; the shape and bookkeeping do)."""
 
 import contextlib
-import importlib.util
 import io
 import json
 import os
 
 import numpy as np
 import pytest
+from conftest import load_script
 from sklearn.metrics import roc_auc_score
 
 from anofjax import sources
@@ -21,12 +21,7 @@ KEYS = {"iforest_auroc", "conv_ae_auroc", "paper", "by_kind", "kind_fraction", "
 
 
 def _difficulty():
-  """scripts/difficulty.py (scripts/ is not a package)."""
-  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "difficulty.py")
-  spec = importlib.util.spec_from_file_location("difficulty", path)
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
+  return load_script("scripts/difficulty.py")
 
 
 def _shorter(config_for):
