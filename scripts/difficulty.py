@@ -38,8 +38,9 @@ there; seed 0's iForest on version 2 is results/difficulty-v2.json's).
 A full run takes about an hour on a 2-core CPU (one Conv AE default-budget run is about 5 minutes,
 the iForest seconds, a task's default dataset about 1 to 4 minutes to simulate on first use). So
 `--out PATH` writes the object after each task, and with `--resume` the tasks PATH already holds for
-the same sim_version, seeds and smoke setting are kept, only the methods they lack being run (without
-`--resume`, PATH is rewritten with this run's tasks only). `--workdir_root DIR` keeps each Conv AE
+the same sim_version, seeds and smoke setting are kept, only the methods they lack being run; a task
+stored for some of the requested seeds (every requested method there) runs only the seeds it lacks, its
+lists extended in seed order (without `--resume`, PATH is rewritten with this run's tasks only). `--workdir_root DIR` keeps each Conv AE
 workdir (DIR/TASK-conv_ae-vV-seedS-HASH, HASH of its defining config), so a run killed mid-training
 resumes from its last checkpoint; by default each lives in a temporary folder.
 
@@ -219,6 +220,42 @@ def is_done(entry: dict | None, sim_version: int, seeds, methods, smoke: bool) -
   return same_settings(entry, sim_version, seeds, smoke) and all(f"{m}_auroc" in entry for m in methods)
 
 
+def extends(entry: dict | None, sim_version: int, seeds, methods, smoke: bool) -> bool:
+  """Whether a stored entry holds every method for some, not all, of the requested seeds, its settings
+  otherwise the same: the run then needs only the seeds it lacks."""
+  if not (isinstance(entry, dict) and entry.get("sim_version") == sim_version
+          and bool(entry.get("smoke")) == bool(smoke) and all(f"{m}_auroc" in entry for m in methods)):
+    return False
+  have = entry.get("seeds") or []
+  return set(have) < set(int(s) for s in seeds) and len(set(have)) == len(have)
+
+
+def extend(old: dict, new: dict) -> dict:
+  """`old` with `new`'s seeds appended (same settings, disjoint seeds): every per-seed list in seed order,
+  `within` recomputed over all seeds; kind_fraction and magnitude_floor stay the first seed's."""
+  seeds = list(old["seeds"]) + list(new["seeds"])
+  order = np.argsort(seeds, kind="stable")
+  out = json.loads(json.dumps(old))
+  out["seeds"] = [int(seeds[i]) for i in order]
+  for m in METHODS:
+    if f"{m}_auroc" not in old or f"{m}_auroc" not in new:
+      out.pop(f"{m}_auroc", None)
+      out.get("by_kind", {}).pop(m, None)
+      out.get("within", {}).pop(m, None)
+      continue
+    values = old[f"{m}_auroc"] + new[f"{m}_auroc"]
+    out[f"{m}_auroc"] = [values[i] for i in order]
+    kinds = sorted(set(old["by_kind"][m]) | set(new["by_kind"][m]))
+    by_kind = {}
+    for k in kinds:
+      joined = (old["by_kind"][m].get(k) or [None] * len(old["seeds"])) + \
+               (new["by_kind"][m].get(k) or [None] * len(new["seeds"]))
+      by_kind[k] = [joined[i] for i in order]
+    out["by_kind"][m] = by_kind
+    out["within"][m] = within(out[f"{m}_auroc"], old["paper"][m])
+  return out
+
+
 def merge(old: dict, new: dict) -> dict:
   """`old` (same settings) with the methods of `new` added or replaced."""
   out = json.loads(json.dumps(old))
@@ -324,6 +361,18 @@ def main(argv=None) -> dict:
       out = json.load(f)
   for t in args.tasks:
     version = int(config_for(t, args.seeds[0], args.sim_version, args.smoke).data.sim_version)
+    if args.resume and extends(out.get(t), version, args.seeds, args.methods, args.smoke):
+      old = out[t]
+      lacking = [s for s in args.seeds if s not in old["seeds"]]
+      _log(f"{t}: seeds {old['seeds']} in {args.out}; running seeds {lacking}")
+      new = run_task(t, lacking, args.methods, args.sim_version, args.smoke, args.workdir_root,
+                     progress=not args.json)
+      out[t] = extend(old, new)
+      if args.out:
+        _write(args.out, out)
+      if not args.json:
+        print("\n".join(format_lines(t, out[t])), flush=True)
+      continue
     old = out.get(t) if args.resume and same_settings(out.get(t), version, args.seeds, args.smoke) else None
     todo = [m for m in args.methods if old is None or f"{m}_auroc" not in old]
     if not todo:

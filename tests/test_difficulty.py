@@ -149,6 +149,35 @@ def test_resume_skips_a_task_already_written_for_the_same_settings_only(run, mon
   assert set(merged["within"]) == {"iforest", "conv_ae"}
 
 
+def test_resume_runs_only_the_seeds_a_task_lacks_and_equals_the_two_seed_run(run, monkeypatch, tmp_path_factory,
+                                                                              tmp_path):
+  d, _, root, result, _ = run
+  full = result[TASK]
+  first = json.loads(json.dumps(full))
+  first["seeds"] = [0]
+  for m in ("iforest", "conv_ae"):
+    first[f"{m}_auroc"] = first[f"{m}_auroc"][:1]
+    first["by_kind"][m] = {k: v[:1] for k, v in first["by_kind"][m].items()}
+    first["within"][m] = d.within(first[f"{m}_auroc"], first["paper"][m])
+  out = str(tmp_path / "difficulty.json")
+  with open(out, "w") as f:
+    json.dump({TASK: first}, f)
+  monkeypatch.setenv("ANOFJAX_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+  calls, scored = [], d.score
+
+  def recorded(method, config, *args, **kwargs):
+    calls.append((method, int(config.data.seed)))
+    return scored(method, config, *args, **kwargs)
+
+  monkeypatch.setattr(d, "score", recorded)
+  got = d.main(["--smoke", "--sim_version", "2", "--tasks", TASK, "--seeds", "0", "1", "--out", out, "--resume",
+                "--workdir_root", root, "--json"])[TASK]
+  assert calls == [("iforest", 1), ("conv_ae", 1)]
+  assert got == full
+  with open(out) as f:
+    assert json.load(f)[TASK] == full
+
+
 def test_out_is_written_after_each_task(tmp_path, monkeypatch):
   d = _difficulty()
   out = str(tmp_path / "d.json")

@@ -1,6 +1,6 @@
 """A seed gives the same simulated bytes on any x86-64 CPU: episodes are simulated in a process whose
-numeric libraries are pinned to their baseline (anofjax/sim/numerics.py), and versions 1 and 2 stay
-byte for byte there."""
+numeric libraries are pinned to their baseline (anofjax/sim/numerics.py), and versions 1, 2 and 3 stay
+byte for byte there (version 3's hashes recorded when its generator was frozen)."""
 
 import hashlib
 import json
@@ -13,7 +13,7 @@ import pytest
 from anofjax.sim import generate, numerics
 
 # sha256 of generate(task, 1 normal, 3 anomalous, seed 9, version) on the reference platform, recorded
-# when it was pinned. Version 1's earlier hashes came from an unpinned CPU (docs/data.md#reproducible-on-any-x86-64-cpu).
+# when it was pinned (version 3: when it was frozen). Version 1's earlier hashes came from an unpinned CPU (docs/data.md#reproducible-on-any-x86-64-cpu).
 SHA256 = {
     (1, "nut"): "054a20d4260a88f88110ce83199539e2933e848467d9cb9634b0e3a1fa538f3c",
     (1, "placement"): "d71cb4e7a095e34cb2c75624fa3dcf0e6c4bcfd493885fe35533ce454498e677",
@@ -23,8 +23,13 @@ SHA256 = {
     (2, "placement"): "48f59a29280ddd4be2811004401c44bfea029c5948b13d1959741109a2dd5261",
     (2, "prying"): "3ca2f1dd638d00e49bebd5c8c83948d277914088a8c3db9fe441a6d9cacd2d6e",
     (2, "socket"): "6075e8f0d6925a2bbf70e5a94fa924900375ee7a10295c076ae603cc28529167",
+    (3, "nut"): "bbe1c6619404eee24c95fecb615b0b533ac9878f2390cae983db1645d28212eb",
+    (3, "placement"): "55a8da4b090a90984e2a5177332e15a456433f5d94470e55ad3d4a6354b1083b",
+    (3, "prying"): "88689ba81f95a52eaf595c639e573a1b3a487e7f08892af315e45d935a63f28b",
+    (3, "socket"): "8933eadcd68db2936cf4e0a1eca903e1754df56fca7c24a51606496744c7442c",
 }
-KINDS = {1: ["normal", "push_state", "push", "obstruction"], 2: ["normal", "obstruction", "push", "missing"]}
+KINDS = {1: ["normal", "push_state", "push", "obstruction"], 2: ["normal", "obstruction", "push", "missing"],
+         3: ["normal", "obstruction", "push_state", "missing"]}
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 needs_pinning = pytest.mark.skipif(not numerics.pinned(), reason="the reference platform is x86-64 Linux's")
