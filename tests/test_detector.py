@@ -61,8 +61,9 @@ def test_a_workdir_trained_with_k10_scores_with_other_timesteps_alike_everywhere
 def test_load_returns_the_detector_with_its_sizes_settings_and_no_threshold_before_calibration(smoke_run):
   cfg, workdir, _ = smoke_run
   s = detector.load(workdir)
+  state = _windows(cfg, 1)["state"].shape[-1]  # 9 measured pose channels; version 3 adds command and gripper
   assert (s.name, s.scorer, s.length, s.dims) == ("AnoF-Diff", "parallel", cfg.data.window,
-                                                  {"force": 6, "state": 9, "cond": 0})
+                                                  {"force": 6, "state": state, "cond": 0})
   assert s.scorers == ("parallel", "iterative", "paper") and s.chains == {"iterative": "iterative_windows"}
   assert s.score_settings["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score_settings["error"] == "norm"
   assert s.threshold is None and s.calibration is None
