@@ -18,7 +18,8 @@ peers) cannot be serialised by jax.export and is refused before any file is writ
 
 python -m anofjax.export --workdir runs/socket --out socket.anofjax [--streams=1]
     [--config.eval.timesteps='(1,10,20)'] [--config.eval.error=norm]
-exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated.
+exports a trained workdir's default scorer with the threshold that `anofjax.online_eval` calibrated
+(`python -m anofjax.deploy`, with the same flags, compiles it with IREE for a process without jax).
 """
 
 from __future__ import annotations
@@ -96,12 +97,17 @@ def export_scorer(score_fn, params, batch: int, length: int, dims: dict, path: s
   info = json.loads(json.dumps(dict(meta, batch=batch, length=length, dims=dict(dims), format=FORMAT,
                                     stablehlo_sha256=_sha256(payload))))
   info["sha256"] = meta_checksum(info)
-  # Through a temporary file: a failed write leaves no half file that a robot could pick up.
+  write_zip(path, {"scorer.stablehlo": payload, "meta.json": json.dumps(info, indent=1)})
+
+
+def write_zip(path: str, members: dict) -> None:
+  """Write {name: bytes or str} as a zip at path, through a temporary file: a failed write leaves no half
+  file that a robot could pick up."""
   tmp = f"{path}.tmp"
   try:
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-      z.writestr("scorer.stablehlo", payload)
-      z.writestr("meta.json", json.dumps(info, indent=1))
+      for name, data in members.items():
+        z.writestr(name, data)
     os.replace(tmp, path)
   finally:
     if os.path.exists(tmp):
@@ -129,12 +135,8 @@ def _verify(path: str, payload: bytes, meta: dict, allow_unverified: bool) -> No
   warnings.warn(f"{what}: loaded unverified (allow_unverified=True)", stacklevel=3)
 
 
-def load(path: str, allow_unverified: bool = False):
-  """(call, meta): call(force [B, L, Df], state [B, L, Ds], cond [B, Dc], key uint32[2]) -> scores [B].
-
-  ValueError naming the file if it is not a scorer file, its StableHLO or meta.json does not match its
-  checksum, its threshold is not finite, or it is of a format older than v3 (v1: no checksum; v2: of the
-  StableHLO only); allow_unverified=True loads those older files with a warning."""
+def read(path: str, allow_unverified: bool = False):
+  """(exported, meta): the file's verified jax.export.Exported and meta.json, refused as `load` refuses."""
   try:
     with zipfile.ZipFile(path) as z:
       payload, raw_meta = (z.read(m) for m in MEMBERS)
@@ -147,7 +149,16 @@ def load(path: str, allow_unverified: bool = False):
                      f"{REEXPORT}")
   _verify(path, payload, meta, allow_unverified)
   _check_threshold(f"{path}: meta.json ", meta)
-  exp = jax.export.deserialize(bytearray(payload))
+  return jax.export.deserialize(bytearray(payload)), meta
+
+
+def load(path: str, allow_unverified: bool = False):
+  """(call, meta): call(force [B, L, Df], state [B, L, Ds], cond [B, Dc], key uint32[2]) -> scores [B].
+
+  ValueError naming the file if it is not a scorer file, its StableHLO or meta.json does not match its
+  checksum, its threshold is not finite, or it is of a format older than v3 (v1: no checksum; v2: of the
+  StableHLO only); allow_unverified=True loads those older files with a warning."""
+  exp, meta = read(path, allow_unverified)
 
   def call(force, state, cond, key):
     b = meta["batch"]
@@ -184,7 +195,8 @@ def export_workdir(workdir: str, path: str, streams: int = 1, **score_settings) 
   return meta
 
 
-def _define(fv: flags.FlagValues) -> None:
+def define_flags(fv: flags.FlagValues) -> None:
+  """The flags of this CLI (and of anofjax.deploy's, which compiles what it writes)."""
   flags.DEFINE_string("workdir", None, "trained workdir (calibrated by python -m anofjax.online_eval)",
                       required=True, flag_values=fv)
   flags.DEFINE_string("out", None, "the file to write, e.g. socket.anofjax", required=True, flag_values=fv)
@@ -194,7 +206,7 @@ def _define(fv: flags.FlagValues) -> None:
 
 
 def main(argv=None) -> None:
-  fv = cli.parse(_define, argv, "python -m anofjax.export", __doc__)
+  fv = cli.parse(define_flags, argv, "python -m anofjax.export", __doc__)
   meta = export_workdir(fv.workdir, fv.out, fv.streams, **config_validation.score_settings(fv))
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 
