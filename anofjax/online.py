@@ -54,12 +54,19 @@ def push(buf: Buffer, force, state, cond, active) -> Buffer:
 
 def make_step(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
   """step(params, buf, alarm_state, force, state, cond, active, key, i) -> (buf, alarm_state, out [4, S]),
-  jitted; out's rows are the score, ready (0/1), the rule's alarm on ready scores (0/1, anofjax.alarms)
+  the jit of `step_fn`. The buffer is donated: the robot loop holds one copy of it."""
+  return jax.jit(step_fn(score_fn, rule, rolling_k), donate_argnums=(1, 2))
+
+
+def step_fn(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
+  """The pure streaming step, unjitted (anofjax.deploy exports it):
+  step(params, buf, alarm_state, force, state, cond, active, key, i) -> (buf, alarm_state, out [4, S]);
+  out's rows are the score, ready (0/1), the rule's alarm on ready scores (0/1, anofjax.alarms)
   and the rule's statistic, in one float32 array: one transfer to the host per sample.
 
   score_fn(params, windows, key) -> [S] is any raw-window scorer (e.g. from anofjax.load_scorer). The
   window ending at sample i is scored with fold_in(key, i), inside the jit (a separate fold_in call
-  would cost a dispatch per sample). The buffer is donated: the robot loop holds one copy of it.
+  would cost a dispatch per sample).
   rolling_k: score_fn(params, windows, key, j) -> [S] is instead one noise level's term (j = i mod K,
     scoring.make_rolling_term_fn), and the score is the mean of each stream's last K terms: one network
     pass per sample instead of K; a stream is ready once its last K windows were full.
@@ -86,7 +93,7 @@ def make_step(score_fn, rule: alarms.Rule, rolling_k: int | None = None):
     out = jnp.stack([scores, ready, alarm, stat]).astype(jnp.float32)
     return buf, dict(alarm_state, rule=rule_state), out
 
-  return jax.jit(step, donate_argnums=(1, 2))
+  return step
 
 
 def _flat_params(score_fn, params):
@@ -186,8 +193,9 @@ class StreamingScorer:
     return idx
 
   def _sample(self, name: str, a, width: int | None) -> np.ndarray:
-    """a as [S, width] (t, width None: [S]); only a single stream may drop the stream axis."""
-    a = np.asarray(a, np.float64 if width is None else np.float32)
+    """a as [S, width] (t, width None: [S]), a copy; only a single stream may drop the stream axis."""
+    # A copy: the bad-sample policies overwrite NaN samples, which must not reach the caller's arrays.
+    a = np.array(a, np.float64 if width is None else np.float32)
     want = (self.n,) if width is None else (self.n, width)
     if a.shape == want or (self.n == 1 and a.shape == want[1:]):
       return a.reshape(want)

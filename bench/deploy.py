@@ -13,6 +13,13 @@ Detector calls it). Median seconds per call; the scores of both on the same wind
 compared (max abs difference in each row). An IREE row's compile_s is deploy.compile_scorer's: the IREE
 compile and its check against the export (an XLA compile of it). Needs the deploy extra
 (pip install -e ".[deploy]").
+
+python bench/deploy.py --stream [--stream_modes full rolling] [--steps 2000] [--size online | --workdir W]
+times the streaming step instead: one stream, one sample per call, the JAX StreamingScorer's feed
+(bad_sample="skip", max_bad=0) and the IREE stream's (robot_scorer.load_stream, driver local-sync: the
+calling thread only), p50 / p99 ms over --steps samples after 100 of warm-up; "full" scores K noise
+levels per sample, "rolling" one (rolling-K). Pinning to one core is the caller's: taskset -c 0 python
+bench/deploy.py --stream (JAX's thread pool follows the affinity it starts with).
 """
 
 from __future__ import annotations
@@ -27,21 +34,23 @@ import jax
 import numpy as np
 
 import _util
-from anofjax import deploy, detector, export, robot_scorer, scoring
+from anofjax import alarms, deploy, detector, export, online, robot_scorer, scoring
 
 
 def _scorer(args):
-  """(raw-window score_fn, params, length, dims, model description) of the workdir or a random network."""
+  """({"full": raw-window score_fn, "rolling": its rolling-K term fn or None}, params, length, dims, model
+  description) of the workdir or a random network."""
   if args.workdir:
     settings = {"timesteps": args.timesteps} if args.timesteps else {}
     d = detector.load(args.workdir, **settings)
     model = dict(workdir=args.workdir, down_dims=d.recipe["hp"].get("down_dims"),
                  K=len(d.score_settings.get("timesteps", [])) or None)
-    return d.fn, d.params, d.length, d.dims, model
+    return dict(full=d.fn, rolling=d.rolling_fn), d.params, d.length, d.dims, model
   ts = args.timesteps or scoring.DEFAULT_TIMESTEPS
   spec, params = _util.spec_and_params(args.size)
   model = dict(size=args.size, down_dims=list(spec.down_dims), K=len(ts))
-  return scoring.make_parallel_score_fn(spec, ts), params, spec.length, dict(_util.DIMS), model
+  fns = dict(full=scoring.make_parallel_score_fn(spec, ts), rolling=scoring.make_rolling_term_fn(spec, ts))
+  return fns, params, spec.length, dict(_util.DIMS), model
 
 
 def _windows(b: int, length: int, dims: dict) -> dict:
@@ -76,6 +85,54 @@ def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tm
   return out
 
 
+def _latency(feed, samples: dict, warmup: int) -> tuple[dict, list]:
+  """({p50_ms, p99_ms}, outputs) of feed(force, state, cond) over samples [T, 1, D], timing the calls
+  after the first `warmup`."""
+  times, outs = [], []
+  for t in range(len(samples["force"])):
+    t0 = time.perf_counter()
+    outs.append(feed(*(samples[r][t] for r in ("force", "state", "cond"))))
+    times.append(time.perf_counter() - t0)
+  times = np.asarray(times[warmup:])
+  return dict(p50_ms=float(np.percentile(times, 50) * 1e3), p99_ms=float(np.percentile(times, 99) * 1e3)), outs
+
+
+def stream_rows(fns: dict, params, length: int, dims: dict, k: int, modes, steps: int, tmp: str,
+                warmup: int = 100) -> list[dict]:
+  """One-stream step latency of the JAX StreamingScorer's feed and the IREE stream's feed
+  (robot_scorer.load_stream, local-sync) on the same samples, per mode ("full": K levels per sample;
+  "rolling": rolling-K); each row's max |IREE - JAX| over the ready scores."""
+  rule = alarms.Rule("threshold", 1e9)  # timing only: nothing alarms
+  rng = np.random.default_rng(0)
+  samples = {r: rng.uniform(-1, 1, (warmup + steps, 1, dims[r])).astype(np.float32) for r in ("force", "state", "cond")}
+  out = []
+  for mode in modes:
+    fn, rolling_k = (fns["full"], None) if mode == "full" else (fns["rolling"], k)
+    if fn is None:
+      raise ValueError(f"the model has no rolling-K score; bench without --stream_modes {mode}")
+    ref = online.StreamingScorer(fn, params, length, dims, rule=rule, bad_sample="skip", max_bad=0,
+                                 rolling_k=rolling_k)
+    jax_times, jax_out = _latency(ref.feed, samples, warmup)
+    path = os.path.join(tmp, f"stream-{mode}.iree")
+    t0 = time.perf_counter()
+    meta = deploy.compile_step(fn, params, rule, 1, length, dims, path, rolling_k)
+    compile_s = time.perf_counter() - t0
+    iree_times, iree_out = _latency(robot_scorer.load_stream(path).feed, samples, warmup)
+    ready = np.array([o["ready"][0] for o in jax_out])
+    diff = np.abs(np.array([o["score"][0] for o in iree_out]) - np.array([o["score"][0] for o in jax_out]))[ready]
+    for backend, times in (("jax", jax_times), ("iree", iree_times)):
+      row = dict(stream_mode=mode, backend=backend, driver="local-sync" if backend == "iree" else jax.devices()[0].platform,
+                 streams=1, steps=steps, rolling_k=rolling_k, **times)
+      if backend == "iree":
+        row.update(compile_s=compile_s, max_abs_diff_vs_jax=float(diff.max(initial=0.0)),
+                   iree_version=meta["iree_version"])
+      out.append(row)
+      print(f"  stream {mode:8s} {backend:5s} p50 {times['p50_ms']:6.3f} ms  p99 {times['p99_ms']:6.3f} ms"
+            + (f"  compile {compile_s:.1f} s  |iree - jax| {row['max_abs_diff_vs_jax']:.1e}" if backend == "iree" else ""),
+            file=sys.stderr, flush=True)
+  return out
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
@@ -85,13 +142,18 @@ def main() -> None:
   ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 256])
   ap.add_argument("--drivers", nargs="+", default=["local-task", "local-sync"], choices=["local-task", "local-sync"])
   ap.add_argument("--reps", type=int, default=10)
+  ap.add_argument("--stream", action="store_true", help="time the streaming step (one stream, per sample) instead")
+  ap.add_argument("--stream_modes", nargs="+", default=["full", "rolling"], choices=["full", "rolling"])
+  ap.add_argument("--steps", type=int, default=2000, help="--stream: timed samples (after 100 of warm-up)")
   ap.add_argument("--out", default=None, help="also write the JSON here")
   args = ap.parse_args()
-  fn, params, length, dims, model = _scorer(args)
+  fns, params, length, dims, model = _scorer(args)
   out = dict(machine=_util.machine(), model=dict(model, length=length, dims=dims), rows=[])
   with tempfile.TemporaryDirectory() as tmp:
-    for b in args.batches:
-      out["rows"] += rows(fn, params, length, dims, b, args.drivers, args.reps, tmp)
+    if args.stream:
+      out["rows"] += stream_rows(fns, params, length, dims, model["K"], args.stream_modes, args.steps, tmp)
+    for b in args.batches if not args.stream else ():
+      out["rows"] += rows(fns["full"], params, length, dims, b, args.drivers, args.reps, tmp)
   _util.emit(out, args.out)
 
 

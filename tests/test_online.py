@@ -68,6 +68,10 @@ def test_bad_sample_policies():
     out = hold.feed([[v, 0]], [[0]], [[0]])
   np.testing.assert_array_equal(hold.buf.force[0, :, 0], [1, 2, 2, 3])
   assert np.isfinite(out["score"]).all()
+  for policy in ("skip", "hold"):  # the caller's own float32 sample keeps its NaN: policies act on a copy
+    sample = np.array([[np.nan, 0.0]], np.float32)
+    _scorer(bad_sample=policy).feed(sample, np.zeros((1, 1), np.float32), np.zeros((1, 1), np.float32))
+    assert np.isnan(sample[0, 0])
   with pytest.raises(ValueError, match=r"force sample has shape \(1, 3\); expected \(1, 2\) = \[streams, channels\] or "
                                        r"\(2,\) \(1 stream\(s\), the model expects 2 force channels\)"):
     _scorer().feed([[1.0, 2.0, 3.0]], [[0]], [[0]])
