@@ -72,3 +72,24 @@ def simulate(task, seed, kind="normal", **override):
   p.update(override)
   an = base.sample_anomaly(task, p, rng, kind)
   return p, an, runner.run_episode(task, p, an, rng)
+
+
+def placement_push_runs(version: int) -> dict:
+  """{"normal", "push"}: one simulated placement run of simulation `version` (its sensor, variety and
+  channels), without and with a 30 N push at the middle of its execution window; identical samples up to
+  the push's onset."""
+  import numpy as np
+
+  from anofjax.sim import runner, version2, version3
+  from anofjax.sim import tasks as tasks_lib
+
+  task = tasks_lib.get("placement")
+  rng = np.random.default_rng(7)
+  params = task.sample(rng)
+  if version >= 2:
+    params, _ = (version3 if version >= 3 else version2).sample(task, params, rng, "normal")
+  t0, t1 = task.execution_window(params)
+  push = runner.Anomaly("push", onset=(t0 + t1) / 2, duration=0.8, magnitude=30.0, direction=(1.0, 0.0, 0.0),
+                        lever=(0.0, 0.0, 0.0))
+  return {name: runner.run_episode(task, params, an, np.random.default_rng(1007), version)
+          for name, an in (("normal", runner.Anomaly()), ("push", push))}

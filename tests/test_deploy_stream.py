@@ -15,6 +15,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import placement_push_runs
 
 pytest.importorskip("iree.compiler", reason='IREE is not installed (pip install -e ".[deploy]")')
 pytest.importorskip("iree.runtime", reason='IREE is not installed (pip install -e ".[deploy]")')
@@ -29,20 +30,9 @@ ROWS = ("force", "state", "cond")
 
 def _episode(cfg) -> tuple[dict, int]:
   """({force, state, cond} [T, S, D], onset): stream 0 a simulated placement run with a 30 N push, stream
-  1 the same run without it (as tests/test_online_eval.py simulates them, of the model's simulation
-  version), the 300 samples around the push's onset."""
-  from anofjax.sim import runner, version2, version3
-  from anofjax.sim import tasks as tasks_lib
-
-  task, version = tasks_lib.get("placement"), int(cfg.data.sim_version)
-  rng = np.random.default_rng(7)
-  params = task.sample(rng)
-  if version >= 2:
-    params, _ = (version3 if version >= 3 else version2).sample(task, params, rng, "normal")
-  t0, t1 = task.execution_window(params)
-  push = runner.Anomaly("push", onset=(t0 + t1) / 2, duration=0.8, magnitude=30.0, direction=(1.0, 0.0, 0.0),
-                        lever=(0.0, 0.0, 0.0))
-  runs = [runner.run_episode(task, params, an, np.random.default_rng(1007), version) for an in (push, runner.Anomaly())]
+  1 the same run without it (conftest.placement_push_runs, of the model's simulation version), the 300
+  samples around the push's onset."""
+  runs = [placement_push_runs(int(cfg.data.sim_version))[name] for name in ("push", "normal")]
   onset = int(np.flatnonzero(runs[0].label)[0])
   lo = max(0, onset - 150)
   hi = min(onset + 150, *(len(r.force) for r in runs))

@@ -7,7 +7,7 @@ import json
 import jax
 import numpy as np
 import pytest
-from conftest import compiles
+from conftest import compiles, placement_push_runs
 
 from anofjax import detector, diffusion, export, online, online_eval, scoring
 
@@ -115,23 +115,11 @@ def test_a_streamed_push_alarms_after_its_onset_and_the_same_run_without_it_neve
   """One simulated placement run twice, without and with a 30 N push: identical samples up to the
   onset, so no alarm before it is the normal run's no alarm at all. Streamed one sample at a time.
   The run is of the simulation version the model was trained on (its sensor, variety and channels)."""
-  from anofjax.sim import runner, version2, version3
-  from anofjax.sim import tasks as tasks_lib
-
   cfg, workdir, result = calibrated
   restored = detector.load(workdir)
   assert restored.scorer == "parallel" and restored.threshold == result["threshold"]
   det = online.StreamingScorer(restored.fn, restored.params, restored.length, restored.dims, restored.threshold)
-  task, version = tasks_lib.get("placement"), int(cfg.data.sim_version)
-  rng = np.random.default_rng(7)
-  params = task.sample(rng)
-  if version >= 2:
-    params, _ = (version3 if version >= 3 else version2).sample(task, params, rng, "normal")
-  t0, t1 = task.execution_window(params)
-  push = runner.Anomaly("push", onset=(t0 + t1) / 2, duration=0.8, magnitude=30.0, direction=(1.0, 0.0, 0.0),
-                        lever=(0.0, 0.0, 0.0))
-  runs = {name: runner.run_episode(task, params, an, np.random.default_rng(1007), version)
-          for name, an in (("normal", runner.Anomaly()), ("push", push))}
+  runs = placement_push_runs(int(cfg.data.sim_version))
   rec = runs["push"]
   onset = int(np.flatnonzero(rec.label)[0])
   np.testing.assert_array_equal(runs["normal"].force[:onset], rec.force[:onset])
