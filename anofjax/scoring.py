@@ -166,6 +166,20 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
   return jax.lax.map(block, parts).reshape(-1)[:n]
 
 
+def step_errors(spec: diffusion.Spec, net_params, batch: dict, key, timesteps=PAPER_TIMESTEPS,
+                target: str = "posterior_mean"):
+  """[K, N, L] the squared one-step error of each (level, scaled window, step), summed over the diffused
+  channels, with parallel_scores' noise for the same key: its sum over L is the square of the
+  parallel score's per-level window error (anofjax/pooling.py pools it other ways)."""
+  sched = spec.schedule()
+  ts = jnp.asarray(timesteps, jnp.int32)
+  x0, ctx, c = diffusion.roles(spec, batch)
+  eps, z = draw_noise(key, x0.shape, ts.shape[0], x0.dtype)
+  err = functools.partial(diffusion.one_step_error, spec, net_params, sched, target=target, per_step=True)
+  over_k = jax.vmap(jax.vmap(err, in_axes=(0, 0, 0, None, 0, 0)), in_axes=(None, None, None, 0, 0, 0))
+  return over_k(x0, ctx, c, ts, eps, z)
+
+
 def iterative_scores(spec: diffusion.Spec, net_params, batch: dict, key, start: int | None = None,
                      clip: float = 1.0):
   """||f_0 - f̂_0||_2 over every diffused channel after the full reverse chain from step `start`
@@ -260,6 +274,26 @@ def score_batched(score_fn, params, windows, key, batch_size: int = 256) -> np.n
     raise FloatingPointError(f"windows {bad[:10].tolist()} have finite samples but non-finite scores: the "
                              "checkpoint's params hold NaN/inf or the method overflowed on them")
   return out
+
+
+def batched_step_errors(spec: diffusion.Spec, params, windows: dict, key, timesteps=PAPER_TIMESTEPS,
+                        batch_size: int = 256, target: str = "posterior_mean") -> np.ndarray:
+  """[K, N, L] step_errors of raw windows (params = {"net", "scaler"}) in score_batched's chunks and
+  noise keys: the pool "paper" of it (anofjax/pooling.py) is score_batched's parallel score at these
+  timesteps. Non-finite windows are refused: a study of how to pool errors has no answer for them."""
+  bad = np.flatnonzero(~finite_windows(windows))
+  if len(bad):
+    raise ValueError(f"{describe_nonfinite(windows, bad)}: drop or repair them before studying their errors")
+  fn = jax.jit(lambda net, batch, k: step_errors(spec, net, batch, k, tuple(timesteps), target))
+  n, out = len(windows["force"]), []
+  for i, s in enumerate(range(0, n, batch_size)):
+    chunk = {k: np.asarray(v[s:s + batch_size]) for k, v in windows.items()}
+    m = len(chunk["force"])
+    if m < batch_size:
+      chunk = {k: np.concatenate([v, np.repeat(v[-1:], batch_size - m, 0)]) for k, v in chunk.items()}
+    scaled = scaling.apply_windows(params["scaler"], chunk)
+    out.append(np.asarray(fn(params["net"], scaled, jax.random.fold_in(key, i)))[:, :m])
+  return np.concatenate(out, axis=1) if out else np.zeros((len(timesteps), 0, spec.length), np.float32)
 
 
 def bucketed(score_fn, buckets=(1, 8, 32, 128, 256)):

@@ -24,7 +24,9 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import cli, evaluation, experiment, metrics, migrate, scoring, sources
+from anofjax import cli, evaluation, experiment, metrics, migrate, pooling, scoring, sources
+from anofjax.data import scaling
+from anofjax.methods import anofdiff
 
 READABLE = ("train", "calibration", "validation")  # what a choice may see
 # A choice scores a fixed random subset of at most this many windows of a split (IPA holds 39,944
@@ -40,17 +42,47 @@ class TestSplitRefused(PermissionError):
 @dataclasses.dataclass(frozen=True)
 class Choice:
   """Candidates {name: config overrides {"eval.timesteps": ...}}, the reference candidate the rule
-  measures the others against, and the rule in words (`rule` below computes it)."""
+  measures the others against, and the rule in words (`rule` below computes it). pools: for a choice of
+  how to pool one-step errors, {name: pool of anofjax/pooling.py}; every candidate is then computed
+  from one error tensor per workdir (the network runs once, not once per candidate), and a candidate's
+  overrides are the score settings that make it the detector's scorer ({} where it is none yet)."""
 
   candidates: dict
   reference: str
   rule: str
   floor: float = 0.01
+  pools: dict | None = None
 
 
 T90, T50, T30 = scoring.PAPER_TIMESTEPS, scoring.PAPER_TIMESTEPS[:6], scoring.PAPER_TIMESTEPS[:4]
+RULE = ("Per dataset, each figure is the mean over its runs (seeds). A candidate's value is the mean over "
+        "datasets of (AUROC + AUPRC) / 2 on validation. Eligible: on no dataset is its validation AUROC more "
+        "than 0.01 below the reference's (the L2 error at t = 1, 10, ..., 90, this project's reading of the "
+        "paper's score). The winner is the eligible candidate of the highest value; a tie (1e-9) goes to the "
+        "one listed first.")
+# The pools of the score choice (anofjax/pooling.py), each from the errors at t = 1, 10, ..., 90: at most
+# ten network calls per window, the paper's cost. Written before the version-3 runs (docs/protocol.md).
+SCORE_POOLS = {
+    "L2 error, t = 1, 10, ..., 90": "paper",
+    "squared error, t = 1, 10, ..., 90": "squared",
+    "L2 error, t = 1, 10, 20, 30 (texture)": "texture",
+    "per-level standardised": "standardised",
+    "normalised by state (ridge on state, cond)": "state_normalised",
+    "normalised by state, two-sided": "state_two_sided",
+    "texture and level fused (max of standardised)": "fused",
+    "top 8 steps": "top_steps",
+    "newest 16 steps": "newest_steps",
+    "ELBO weighting": "elbo",
+}
+# The score settings that make a pool the detector's scorer.
+POOL_SETTINGS = {"paper": {"eval.timesteps": T90, "eval.error": "norm"},
+                 "squared": {"eval.timesteps": T90, "eval.error": "squared"},
+                 "texture": {"eval.timesteps": T30, "eval.error": "norm"}}
 CHOICES = {
     "score": Choice(
+        candidates={name: POOL_SETTINGS.get(p, {}) for name, p in SCORE_POOLS.items()},
+        reference="L2 error, t = 1, 10, ..., 90", rule=RULE, pools=SCORE_POOLS),
+    "timesteps": Choice(
         candidates={
             "squared, t = 1, 10, 20, 30": {"eval.timesteps": T30, "eval.error": "squared"},
             "norm, t = 1, 10, 20, 30": {"eval.timesteps": T30, "eval.error": "norm"},
@@ -59,12 +91,7 @@ CHOICES = {
             "squared, t = 1, 10, ..., 90": {"eval.timesteps": T90, "eval.error": "squared"},
             "norm, t = 1, 10, ..., 90": {"eval.timesteps": T90, "eval.error": "norm"},
         },
-        reference="norm, t = 1, 10, ..., 90",
-        rule=("Per dataset, each figure is the mean over its runs (seeds). A candidate's value is the mean "
-              "over datasets of (AUROC + AUPRC) / 2 on validation. Eligible: on no dataset is its "
-              "validation AUROC more than 0.01 below the reference's (the L2 error at t = 1, 10, ..., 90, "
-              "this project's reading of the paper's score). The winner is the eligible candidate of the "
-              "highest value; a tie (1e-9) goes to the one listed first."),
+        reference="norm, t = 1, 10, ..., 90", rule=RULE.replace("(the L2 error", "(norm: the L2 error"),
     ),
 }
 
@@ -99,6 +126,8 @@ def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
   c = ml_collections.ConfigDict(migrate.config(json.load(open(path))))
   for key, value in overrides.items():
     section, leaf = key.split(".")
+    if leaf not in c[section]:
+      raise KeyError(f"{key} is not a setting of {path}: a candidate must be a setting the scorer reads")
     c[section][leaf] = value
   return c
 
@@ -114,6 +143,45 @@ def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
   m = metrics.detection_metrics(s_val, val.label, s_cal, config.eval.k_std)
   return dict(AUROC=m["AUROC"], AUPRC=m["AUPRC"], F1_c=m["F1_c"], F1_best=m["F1_best"], n_calibration=len(cal),
               n_validation=len(val), by_kind=evaluation.by_kind(s_val, val.label, splits["validation_kind"]))
+
+
+def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
+  """{candidate: validation figures} of every pool (anofjax/pooling.py) from one error tensor per split:
+  the workdir's default detector's errors at t = 1, 10, ..., 90, with the noise keys validation_figures
+  uses (so the pool "paper" is its parallel score at these timesteps); the pools' statistics fitted on
+  the training windows, which are all normal."""
+  config = _config(workdir, {})
+  det = experiment.restore(config, workdir)
+  if det.model is None or "parallel" not in det.fns:
+    raise ValueError(f"{workdir}: a choice of pools needs a diffusion workdir (AnoF-Diff or its ablation)")
+  recipe = det.recipe
+  spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
+  ts, bs = scoring.PAPER_TIMESTEPS, config.eval.batch_size
+  key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
+  err = lambda w, k: scoring.batched_step_errors(spec, det.params, w.roles(), k, ts, bs, config.eval.target)
+  feats = lambda w: pooling.window_features(*(np.asarray(a) for a in _scaled_state(det, w)))
+  train, cal, val = (readable(splits, k) for k in ("train", "calibration", "validation"))
+  if set(np.unique(train.label).tolist()) - {0}:
+    raise ValueError(f"{workdir}: the training windows hold anomalies; the pools' statistics need normal ones")
+  e = {"train": err(train, jax.random.fold_in(key, 2)), "calibration": err(cal, jax.random.fold_in(key, 0)),
+       "validation": err(val, jax.random.fold_in(key, 1))}
+  f = {"train": feats(train), "calibration": feats(cal), "validation": feats(val)}
+  stats = pooling.fit(e["train"], f["train"], ts)
+  betas = np.asarray(spec.schedule().betas)[np.asarray(ts)]
+  out = {}
+  for name, p in pools.items():
+    s_cal, s_val = (pooling.pool(p, e[k], ts, betas, stats, f[k]) for k in ("calibration", "validation"))
+    m = metrics.detection_metrics(s_val, val.label, s_cal, config.eval.k_std)
+    out[name] = dict(AUROC=m["AUROC"], AUPRC=m["AUPRC"], F1_c=m["F1_c"], F1_best=m["F1_best"],
+                     n_calibration=len(cal), n_validation=len(val),
+                     by_kind=evaluation.by_kind(s_val, val.label, splits["validation_kind"]))
+  return out
+
+
+def _scaled_state(det, windows) -> tuple:
+  """(state [N, L, Ds], cond [N, Dc]) of windows scaled as the detector scales them."""
+  scaled = scaling.apply_windows(det.params["scaler"], windows.roles())
+  return scaled["state"], scaled["cond"]
 
 
 def rule(choice: Choice, per_dataset: dict) -> tuple[str, dict]:
@@ -137,8 +205,9 @@ def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
   for wd in workdirs:
     data = _config(wd, {}).data
     splits = choice_splits(data)
-    for name, overrides in choice.candidates.items():
-      fig = validation_figures(wd, overrides, splits)
+    figures = pooled_figures(wd, choice.pools, splits) if choice.pools else {
+        name: validation_figures(wd, overrides, splits) for name, overrides in choice.candidates.items()}
+    for name, fig in figures.items():
       runs.append(dict(workdir=wd, dataset=data.task, candidate=name, **fig))
       if progress:
         print(f"{wd}: {name}: validation AUROC {fig['AUROC']:.3f} AUPRC {fig['AUPRC']:.3f}", flush=True)

@@ -17,33 +17,15 @@ fixed random subset (0: all).
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from sklearn import metrics as skm
 
-from anofjax import detector, diffusion, metrics, migrate, report, schedule, scoring, selection
-from anofjax.data import scaling
+from anofjax import detector, metrics, migrate, report, schedule, scoring, selection
 from anofjax.methods import anofdiff
-
-
-def step_errors(spec, net, w: dict, timesteps, key, chunk: int = 256) -> np.ndarray:
-  """[K, N, L] squared one-step errors (summed over channels) of scaled windows, noise as the scorer's."""
-  sched = spec.schedule()
-  ts = jnp.asarray(timesteps, jnp.int32)
-  err = functools.partial(diffusion.one_step_error, spec, net, sched, target="posterior_mean", per_step=True)
-  over_k = jax.jit(jax.vmap(jax.vmap(err, in_axes=(0, 0, 0, None, 0, 0)), in_axes=(None, None, None, 0, 0, 0)))
-  x0, ctx, c = diffusion.roles(spec, w)
-  eps, z = scoring.draw_noise(key, x0.shape, len(timesteps), x0.dtype)
-  out = []
-  for i in range(0, x0.shape[0], chunk):
-    s = slice(i, i + chunk)
-    out.append(np.asarray(over_k(x0[s], ctx[s], c[s], ts, eps[:, s], z[:, s])))
-  return np.concatenate(out, axis=1)
 
 
 def candidates(e: np.ndarray, cal: np.ndarray, timesteps, weights: np.ndarray) -> dict:
@@ -75,14 +57,14 @@ def study(workdir: str, windows: int, seed: int = 0) -> list[dict]:
   rng = np.random.default_rng(seed)
   pick = lambda w: w.take(np.sort(rng.choice(len(w), windows, replace=False))) if 0 < windows < len(w) else w
   cal, val = pick(splits["calibration"]), pick(splits["validation"])
-  scaled = lambda w: scaling.apply_windows(s.params["scaler"], w.roles())
+  errors = lambda w, k: scoring.batched_step_errors(spec, s.params, w.roles(), k, timesteps)
   key = jax.random.PRNGKey(seed)
-  e_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 0))
-  e_val = step_errors(spec, s.params["net"], scaled(val), timesteps, jax.random.fold_in(key, 1))
+  e_cal = errors(cal, jax.random.fold_in(key, 0))
+  e_val = errors(val, jax.random.fold_in(key, 1))
   weights = np.asarray(schedule.eps_weight(spec.schedule(), jnp.asarray(timesteps)))
   c_cal, c_val = candidates(e_cal, e_cal, timesteps, weights), candidates(e_val, e_cal, timesteps, weights)
-  e2_cal = step_errors(spec, s.params["net"], scaled(cal), timesteps, jax.random.fold_in(key, 2))
-  e2_val = step_errors(spec, s.params["net"], scaled(val), timesteps, jax.random.fold_in(key, 3))
+  e2_cal = errors(cal, jax.random.fold_in(key, 2))
+  e2_val = errors(val, jax.random.fold_in(key, 3))
   c_cal["draws2"] = (c_cal["paper"] + np.sqrt(e2_cal.sum(-1)).mean(0)) / 2
   c_val["draws2"] = (c_val["paper"] + np.sqrt(e2_val.sum(-1)).mean(0)) / 2
   y = val.label.astype(bool)

@@ -14,7 +14,7 @@ LAYERS = [
     ("simulator", ("anofjax.sim",)),
     ("sources", ("anofjax.sources",)),
     ("model core", ("anofjax.schedule", "anofjax.unet", "anofjax.diffusion")),
-    ("scoring", ("anofjax.scoring", "anofjax.sharding", "anofjax.alarms")),
+    ("scoring", ("anofjax.scoring", "anofjax.pooling", "anofjax.sharding", "anofjax.alarms")),
     ("methods", ("anofjax.methods", "anofjax.configs")),
     ("inference", ("anofjax.checkpoint", "anofjax.migrate", "anofjax.detector")),
     ("experiment", ("anofjax.train", "anofjax.evaluation", "anofjax.metrics", "anofjax.range_metrics",

@@ -131,3 +131,25 @@ def json_config(workdir):
   import ml_collections
 
   return ml_collections.ConfigDict(json.load(open(os.path.join(workdir, "config.json"))))
+
+
+def test_a_pooled_choice_scores_its_paper_pool_as_the_detector_does(smoke_run, monkeypatch):
+  _, workdir, _ = smoke_run
+  pools = {"paper": "paper", "two-sided": "state_two_sided", "newest": "newest_steps"}
+  monkeypatch.setitem(selection.CHOICES, "score", selection.Choice(
+      candidates={"paper": selection.POOL_SETTINGS["paper"], "two-sided": {}, "newest": {}}, reference="paper",
+      rule="test rule", pools=pools))
+  sel = selection.select("score", [workdir], progress=False)
+  assert [r["candidate"] for r in sel["runs"]] == list(pools)
+  splits = selection.choice_splits(json_config(workdir).data)
+  direct = selection.validation_figures(workdir, selection.POOL_SETTINGS["paper"], splits)
+  pooled = sel["runs"][0]
+  for m in ("AUROC", "AUPRC", "F1_c", "F1_best"):
+    assert pooled[m] == pytest.approx(direct[m], abs=1e-6)
+  assert sel["runs"][1]["AUROC"] != pytest.approx(pooled["AUROC"], abs=1e-6)
+
+
+def test_a_candidate_that_is_no_setting_is_refused(smoke_run):
+  _, workdir, _ = smoke_run
+  with pytest.raises(KeyError, match="eval.pool is not a setting"):
+    selection._config(workdir, {"eval.pool": "fused"})
