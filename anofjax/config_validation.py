@@ -141,6 +141,9 @@ def validate(config: ml_collections.ConfigDict) -> None:
   error = _get(config, "eval.error")
   if error is not None and error not in scoring.ERRORS:
     raise ConfigError(f"config.eval.error = {error!r}: must be 'squared' or 'norm' (the paper's)")
+  pool = _get(config, "eval.pool")
+  if pool is not None and pool not in scoring.POOLS:
+    raise ConfigError(f"config.eval.pool = {pool!r}: must be one of {scoring.POOLS} (anofjax/pooling.py)")
   state_scaling = _get(config, "data.state_scaling")
   if state_scaling is not None and state_scaling not in scaling.KINDS:
     raise ConfigError(f"config.data.state_scaling = {state_scaling!r}: must be one of {scaling.KINDS} "

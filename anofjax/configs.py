@@ -205,6 +205,7 @@ def _base_config(task: str, method: str) -> ml_collections.ConfigDict:
   c.eval = e = ml_collections.ConfigDict()
   e.timesteps = tuple(score["timesteps"])  # K = 10: 1, 10, ..., 90 (chosen on validation: docs/protocol.md)
   e.error = score["error"]  # the "norm" of the error per timestep (the paper's Eq. 9), or its "squared"
+  e.pool = score["pool"]  # "mean" over K, or a pool of anofjax/pooling.py (docs/protocol.md#the-default-score)
   e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores
   e.f1_quantile = 0.99  # F1_q threshold: this quantile of the calibration scores

@@ -26,12 +26,15 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from anofjax import checkpoint, methods, migrate, scoring, sharding
+from anofjax import checkpoint, methods, migrate, pooling, scoring, sharding
 from anofjax.data import scaling
 from anofjax.methods.base import Method, Model
 
 # The threshold calibrated on normal runs, with how it was fitted (anofjax/online_eval.py writes it).
 THRESHOLD_FILE = "online.json"
+# A pool's statistics of normal training windows (anofjax/pool_fit.py writes it): {"step", "timesteps",
+# "target", "windows", "stats"}; they hold for the checkpoint of that step scored at those levels.
+POOL_FILE = "pool.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +44,8 @@ class Detector:
   method: the method's declared contract (anofjax/methods/base.py).
   recipe: {method, hp, dims, length}: what defines its parameters.
   params: {"net": the network's EMA params ({} for a fitted method), "scaler": scaling constants
-    (anofjax/data/scaling.py)}: the first argument of every fn.
+    (anofjax/data/scaling.py), and "pool": a pool's statistics where the score has one (POOL_FILE)}:
+    the first argument of every fn.
   score_settings: the settings its scorers were built with (e.g. AnoF-Diff's K timesteps; {} for a
     method without any).
   scorer: which of its scorers `fn` is (default: the method's first, e.g. AnoF-Diff's "parallel").
@@ -186,6 +190,26 @@ def read_calibration(workdir: str) -> dict | None:
     return json.load(f)
 
 
+def needs_pool(score_settings: dict) -> bool:
+  """Whether the default scorer's pool needs statistics of normal windows (params["pool"])."""
+  return score_settings.get("pool") in pooling.FITTED
+
+
+def read_pool(workdir: str, score_settings: dict, step: int) -> dict | None:
+  """POOL_FILE's statistics ({name: float32 array}) if the score settings' pool needs them and the file
+  was fitted for this checkpoint step, these levels and this target; else None (the scorer then asks
+  for them: anofjax/pool_fit.py fits them from the training split)."""
+  path = os.path.join(workdir, POOL_FILE)
+  if not needs_pool(score_settings) or not os.path.exists(path):
+    return None
+  with open(path) as f:
+    d = json.load(f)
+  if (d["step"], list(d["timesteps"]), d["target"]) != (step, list(score_settings["timesteps"]),
+                                                        score_settings["target"]):
+    return None
+  return {k: np.asarray(v, np.float32) for k, v in d["stats"].items()}
+
+
 def from_model(model: Model, params: dict, meta: dict, step: int = 0, scorer: str | None = None,
                calibration: dict | None = None) -> Detector:
   """A Detector of a built Model and its params {"net", "scaler"} (what a trainer returns, or a
@@ -267,8 +291,12 @@ def load(workdir: str, scorer: str | None = None, **score_settings) -> Detector:
   restored = checkpoint.restore(workdir)
   stored = migrate.meta(restored["meta"])
   model = methods.from_recipe(stored["recipe"], score_settings)
+  params = restored["params"]
+  stats = read_pool(workdir, model.score_settings, restored["step"])
+  if stats is not None:
+    params = dict(params, pool=stats)
   try:
-    return from_model(model, restored["params"], stored, restored["step"], scorer, calibration)
+    return from_model(model, params, stored, restored["step"], scorer, calibration)
   except ValueError as e:
     raise ValueError(f"{workdir}: {e}") from None
 

@@ -16,7 +16,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from anofjax import config_validation, detector, evaluation, methods, sharding, sources
+from anofjax import config_validation, detector, evaluation, methods, pool_fit, sharding, sources
 from anofjax import train as train_lib
 from anofjax import workdir as workdir_lib
 from anofjax.data import scaling
@@ -59,7 +59,7 @@ def fit_on(config: ml_collections.ConfigDict, workdir: str, splits: dict, progre
     meta = dict(recipe=model.recipe, config=train_lib.defining_config(config), scaler=scaling.to_json(scaler),
                 data=splits.get("fingerprint"))
     det = detector.from_model(model, {"net": state.ema_params, "scaler": scaler}, meta, int(state.step))
-    det = det.on(_scoring_mesh(config))
+    det = pool_fit.ensure(config, workdir, det.on(_scoring_mesh(config)), splits)
   with open(os.path.join(workdir, "config.json"), "w") as f:
     f.write(json.dumps(json.loads(config.to_json()), indent=2))
   return det
@@ -84,12 +84,14 @@ def _fit_library(config, workdir: str, splits: dict) -> detector.Detector:
 
 
 def restore(config: ml_collections.ConfigDict, workdir: str, splits: dict | None = None) -> detector.Detector:
-  """The workdir's detector, scored with the config's score settings (config.eval), refused
+  """The workdir's detector, scored with the config's score settings (config.eval) (with its pool's
+  statistics fitted on splits["train"] where it needs them and has none: anofjax/pool_fit.py), refused
   (ConfigMismatchError) if it was fitted with another defining config, or (DataChangedError) on other
   data than `splits` were loaded from."""
   det = detector.load(workdir, **methods.score_from_config(config))
   check_same_run(config, workdir, det, splits)
-  return det.on(_scoring_mesh(config))
+  det = det.on(_scoring_mesh(config))
+  return pool_fit.ensure(config, workdir, det, splits) if splits is not None else det
 
 
 def check_same_run(config, workdir: str, det: detector.Detector, splits: dict | None = None) -> None:
@@ -105,6 +107,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir: str, progress: bool = T
   det = restore(config, workdir)  # a workdir of another config is refused before the data are loaded
   splits = sources.load_splits(config.data, progress=progress)
   check_same_run(config, workdir, det, splits)
+  det = pool_fit.ensure(config, workdir, det, splits)
   return evaluation.evaluate_and_write(config, workdir, det, splits, progress=progress)
 
 

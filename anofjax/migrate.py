@@ -17,7 +17,7 @@ LEGACY_HP = {"anofdiff": dict(res_blocks=2, prediction="eps")}
 DIFFUSE_NAMES = {"joint": "force_state_cond", "all": "force_state"}
 # Score settings that files written before they were recorded were scored with: the default of that
 # time (the paper's score), where it differs from today's.
-LEGACY_SCORE = {"anofdiff": dict(timesteps=list(scoring.PAPER_TIMESTEPS), error="norm")}
+LEGACY_SCORE = {"anofdiff": dict(timesteps=list(scoring.PAPER_TIMESTEPS), error="norm", pool="mean")}
 # Data settings added later, with the value every config saved before them had (a source's own only
 # where the data come from that source).
 LEGACY_DATA = dict(state_scaling="minmax")

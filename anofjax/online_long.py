@@ -47,6 +47,7 @@ def run_tag(score: dict, calibration_minutes: float = CALIBRATION_MINUTES) -> st
   "norm"}, 60 -> "-t1_10_20-norm-cal60min"."""
   out = "-t" + "_".join(map(str, score["timesteps"])) if "timesteps" in score else ""
   out += f"-{score['error']}" if "error" in score else ""
+  out += f"-{score['pool']}" if "pool" in score else ""
   return out + (f"-cal{calibration_minutes:g}min" if calibration_minutes != CALIBRATION_MINUTES else "")
 
 

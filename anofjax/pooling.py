@@ -26,6 +26,8 @@ import numpy as np
 
 POOLS = ("paper", "squared", "texture", "standardised", "state_normalised", "state_two_sided", "fused",
          "top_steps", "newest_steps", "elbo")
+FITTED = ("standardised", "state_normalised", "state_two_sided", "fused")  # need `fit`'s statistics
+BY_STATE = ("state_normalised", "state_two_sided")  # and the windows' features
 TEXTURE_MAX_T = 30  # the levels at or below this see texture, those above level (docs/results.md)
 TOP_STEPS = 8
 NEWEST_STEPS = 16
@@ -33,12 +35,13 @@ RIDGE = 1.0  # on standardised features; 5,000 windows against at most ~70 featu
 _EPS = 1e-12
 
 
-def window_features(state: np.ndarray, cond: np.ndarray) -> np.ndarray:
+def window_features(state, cond, xp=np):
   """[N, 3 Ds + Dc] from scaled state [N, L, Ds] and cond [N, Dc]: each state channel's mean, standard
   deviation and newest value over the window, and the cond. The force is left out on purpose: an
   expected error predicted from the force would explain the anomaly away."""
-  state, cond = np.asarray(state, np.float64), np.asarray(cond, np.float64)
-  return np.concatenate([state.mean(1), state.std(1), state[:, -1], cond.reshape(len(cond), -1)], axis=1)
+  if xp is np:
+    state, cond = np.asarray(state, np.float64), np.asarray(cond, np.float64)
+  return xp.concatenate([state.mean(1), state.std(1), state[:, -1], cond.reshape(cond.shape[0], -1)], axis=1)
 
 
 def window_errors(e: np.ndarray) -> np.ndarray:
@@ -74,21 +77,22 @@ def fit(e: np.ndarray, features: np.ndarray, timesteps) -> dict:
               residual_mean=u.mean(), residual_std=u.std() + _EPS)
 
 
-def _residuals(w: np.ndarray, features: np.ndarray, stats: dict) -> np.ndarray:
+def _residuals(w, features, stats: dict, xp):
   """[N] mean over K of the log error's residual (in residual standard deviations) against its fit."""
   x = (features - stats["feature_mean"]) / stats["feature_std"]
   expected = stats["intercept"] + x @ stats["coef"]  # [N, K]
-  return ((np.log(w + _EPS).T - expected) / stats["resid_std"]).mean(1)
+  return ((xp.log(w + _EPS).T - expected) / stats["resid_std"]).mean(1)
 
 
-def pool(name: str, e: np.ndarray, timesteps, betas: np.ndarray, stats: dict | None = None,
-         features: np.ndarray | None = None) -> np.ndarray:
+def pool(name: str, e, timesteps, betas, stats: dict | None = None, features=None, xp=np):
   """[N] scores of pool `name` (POOLS) from e [K, N, L] at `timesteps` [K], betas [K] the schedule's
-  beta_t at them; stats (fit) and features [N, F] (window_features) for the standardised pools."""
+  beta_t at them; stats (fit) and features [N, F] (window_features) for the standardised pools.
+  xp: numpy (float64, on the host) or jax.numpy (inside a jitted scorer; stats as arrays)."""
   if name not in POOLS:
     raise ValueError(f"pool must be one of {POOLS}, got {name!r}")
-  e = np.asarray(e, np.float64)
-  w = window_errors(e)
+  if xp is np:
+    e = np.asarray(e, np.float64)
+  w = xp.sqrt(e.sum(-1))
   small = np.asarray(timesteps) <= TEXTURE_MAX_T
   if name == "paper":
     return w.mean(0)
@@ -97,12 +101,12 @@ def pool(name: str, e: np.ndarray, timesteps, betas: np.ndarray, stats: dict | N
   if name == "texture":
     return w[small].mean(0)
   if name == "top_steps":
-    top = np.sort(e, axis=-1)[..., -TOP_STEPS:]
-    return np.sqrt(top).mean(-1).mean(0)
+    top = xp.sort(e, axis=-1)[..., -TOP_STEPS:]
+    return xp.sqrt(top).mean(-1).mean(0)
   if name == "newest_steps":
-    return np.sqrt(e[..., -NEWEST_STEPS:].sum(-1)).mean(0)
+    return xp.sqrt(e[..., -NEWEST_STEPS:].sum(-1)).mean(0)
   if name == "elbo":
-    return (e.sum(-1) / (2.0 * np.asarray(betas, np.float64)[:, None])).mean(0)
+    return (e.sum(-1) / (2.0 * xp.asarray(betas)[:, None])).mean(0)
   if stats is None:
     raise ValueError(f"pool {name!r} needs the statistics of normal windows (pooling.fit)")
   z = (w - stats["level_mean"][:, None]) / stats["level_std"][:, None]
@@ -111,10 +115,10 @@ def pool(name: str, e: np.ndarray, timesteps, betas: np.ndarray, stats: dict | N
   if name == "fused":
     s = (z[small].mean(0) - stats["small_mean"]) / stats["small_std"]
     l = (z[~small].mean(0) - stats["large_mean"]) / stats["large_std"]
-    return np.maximum(s, l)
+    return xp.maximum(s, l)
   if features is None:
     raise ValueError(f"pool {name!r} needs the windows' features (pooling.window_features)")
-  u = _residuals(w, features, stats)
+  u = _residuals(w, features, stats, xp)
   if name == "state_normalised":
     return u
-  return np.abs(u - stats["residual_mean"]) / stats["residual_std"]
+  return xp.abs(u - stats["residual_mean"]) / stats["residual_std"]

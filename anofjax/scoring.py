@@ -17,12 +17,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from anofjax import diffusion
+from anofjax import diffusion, pooling
 from anofjax.data import scaling
 
 PAPER_TIMESTEPS = (1, 10, 20, 30, 40, 50, 60, 70, 80, 90)  # this project's reading: the paper lists none
 # How a window's error at one timestep enters the mean over K: its L2 norm (the paper's Eq. 9) or its square.
 ERRORS = ("norm", "squared")
+# How the K levels' errors become the score: "mean" over K (of the error, or its square: ERRORS), or
+# one of anofjax/pooling.py's pools of the per-step errors.
+POOLS = ("mean",) + tuple(p for p in pooling.POOLS if p not in ("paper", "squared", "texture"))
+DEFAULT_POOL = "mean"
 # The default score: the winner of results/selection/score.json (docs/protocol.md), chosen on the
 # validation windows of the simulated tasks, UCI and IPA by a rule written before the runs; it is the
 # paper's score (the L2 error at K = 10).
@@ -61,8 +65,9 @@ def finite_windows(windows: dict) -> np.ndarray:
 
 
 def raw_score_fn(scaled_score_fn, length: int, dims: dict):
-  """score_fn(params, windows, key, *extra) -> [N] on raw windows, params = {"net": ..., "scaler": ...};
-  extra arguments go to scaled_score_fn (a rolling-K term's level index).
+  """score_fn(params, windows, key, *extra) -> [N] on raw windows, params = {"net": ..., "scaler": ...}
+  and, for a pool fitted on normal windows, "pool" (passed on as pool_stats=); extra arguments go to
+  scaled_score_fn (a rolling-K term's level index).
 
   A window with a non-finite sample, or a non-finite score, scores NONFINITE_SCORE (+inf); its samples
   are zeroed before the network so that nothing of it reaches another window's computation. N = 0
@@ -76,7 +81,11 @@ def raw_score_fn(scaled_score_fn, length: int, dims: dict):
     finite = {r: jnp.isfinite(windows[r]) for r in ROLES}
     ok = _all_finite(finite, jnp)
     clean = {r: jnp.where(finite[r], windows[r], 0.0) for r in ROLES}
-    s = scaled_score_fn(params["net"], scaling.apply_windows(params["scaler"], clean), key, *extra)
+    scaled = scaling.apply_windows(params["scaler"], clean)
+    if "pool" in params:  # a pool's statistics (anofjax/pool_fit.py), for the scorers that take them
+      s = scaled_score_fn(params["net"], scaled, key, *extra, pool_stats=params["pool"])
+    else:
+      s = scaled_score_fn(params["net"], scaled, key, *extra)
     return jnp.where(ok & jnp.isfinite(s), s, NONFINITE_SCORE)
 
   return score_fn
@@ -119,9 +128,12 @@ def draw_noise(key, shape, k: int, dtype=jnp.float32):
 
 def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timesteps=DEFAULT_TIMESTEPS,
                     target: str = "posterior_mean", chunk: int = DEFAULT_CHUNK, dtype: str = "float32",
-                    error: str = DEFAULT_ERROR):
+                    error: str = DEFAULT_ERROR, pool: str = DEFAULT_POOL, pool_stats: dict | None = None):
   """Mean over the K timesteps of ||f_{t-1} - D1(f_t)||_2 ("norm") or of its square ("squared") for
   scaled windows: [N]. f: every diffused channel, diffusion.roles' x0 (the force alone for AnoF-Diff).
+
+  pool: "mean" is that mean; another of POOLS pools the per-step errors as anofjax/pooling.py says
+    (error is then unused), with pool_stats (pooling.fit on normal training windows) where it needs them.
 
   chunk: run the network on at most this many windows (x K) at a time, in a loop inside the jitted
     function over equal chunks (0: all N at once). The noise is drawn for all N first, so scores do
@@ -132,25 +144,32 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
   if dtype not in DTYPES:
     raise ValueError(f"scoring dtype must be one of {DTYPES}, got {dtype!r}")
   check_error(error)
+  check_pool(pool, pool_stats)
   sched = spec.schedule()
   ts = jnp.asarray(timesteps, jnp.int32)
   x0, ctx, c = diffusion.roles(spec, batch)
   eps, z = draw_noise(key, x0.shape, ts.shape[0], x0.dtype)
+  # The state pools' features: the scaled state and cond, whatever is diffused.
+  feats = (pooling.window_features(batch["state"], batch["cond"], xp=jnp) if pool in pooling.BY_STATE
+           else jnp.zeros((x0.shape[0], 0), x0.dtype))
   if dtype == "bfloat16":
     net_params = jax.tree.map(lambda p: p.astype(jnp.bfloat16), net_params)
   err = functools.partial(diffusion.one_step_error, spec, net_params, sched, target=target,
-                          compute_dtype=jnp.dtype(dtype))
+                          compute_dtype=jnp.dtype(dtype), per_step=pool != "mean")
   over_windows = jax.vmap(err, in_axes=(0, 0, 0, None, 0, 0))
-  over_k = jax.vmap(over_windows, in_axes=(None, None, None, 0, 0, 0))  # -> [K, n]
+  over_k = jax.vmap(over_windows, in_axes=(None, None, None, 0, 0, 0))  # -> [K, n] ([K, n, L] per step)
+  betas = sched.betas[ts]
 
   def block(args):
-    x0, ctx, c, eps, z = args
+    x0, ctx, c, eps, z, f = args
     e = over_k(x0, ctx, c, ts, eps, z)
+    if pool != "mean":
+      return pooling.pool(pool, e, timesteps, betas, pool_stats, f, xp=jnp).astype(jnp.float32)
     return jnp.mean(e * e if error == "squared" else e, axis=0)
 
   n = x0.shape[0]
   if chunk <= 0 or n <= chunk:
-    return block((x0, ctx, c, eps, z))
+    return block((x0, ctx, c, eps, z, feats))
   # As many chunks as `chunk` asks for, of equal size: at most one padded window per chunk (40
   # windows in 2 x 20, not in 2 x 32 with 24 wasted).
   chunk = -(-n // -(-n // chunk))
@@ -162,7 +181,7 @@ def parallel_scores(spec: diffusion.Spec, net_params, batch: dict, key, timestep
     a = a.reshape(a.shape[:axis] + ((n + pad) // chunk, chunk) + a.shape[axis + 1:])  # no -1: cond may be [N, 0]
     return jnp.moveaxis(a, axis, 0)
 
-  parts = (split(x0, 0), split(ctx, 0), split(c, 0), split(eps, 1), split(z, 1))
+  parts = (split(x0, 0), split(ctx, 0), split(c, 0), split(eps, 1), split(z, 1), split(feats, 0))
   return jax.lax.map(block, parts).reshape(-1)[:n]
 
 
@@ -190,6 +209,14 @@ def iterative_scores(spec: diffusion.Spec, net_params, batch: dict, key, start: 
   return jnp.sqrt(jnp.sum((x0 - x_hat) ** 2, axis=(1, 2)))
 
 
+def check_pool(pool: str, pool_stats: dict | None = None) -> None:
+  if pool not in POOLS:
+    raise ValueError(f"eval.pool must be one of {POOLS}, got {pool!r}")
+  if pool in pooling.FITTED and pool_stats is None:
+    raise ValueError(f"eval.pool = {pool!r} needs the statistics of normal training windows (params['pool'], "
+                     "fitted by anofjax.pool_fit.fit from the workdir's training split)")
+
+
 def check_error(error: str) -> None:
   if error not in ERRORS:
     raise ValueError(f"eval.error must be one of {ERRORS}, got {error!r}")
@@ -208,20 +235,26 @@ def _dims(spec: diffusion.Spec) -> dict:
 
 
 def make_parallel_score_fn(spec: diffusion.Spec, timesteps=DEFAULT_TIMESTEPS, target: str = "posterior_mean",
-                           chunk: int = DEFAULT_CHUNK, dtype: str = "float32", error: str = DEFAULT_ERROR):
+                           chunk: int = DEFAULT_CHUNK, dtype: str = "float32", error: str = DEFAULT_ERROR,
+                           pool: str = DEFAULT_POOL):
   """The parallel one-step scorer of AnoF-Diff on raw windows: score_fn(params, windows, key) -> [N].
-  The paper's score: timesteps=PAPER_TIMESTEPS, error="norm"."""
+  The paper's score: timesteps=PAPER_TIMESTEPS, error="norm", pool="mean". A pool of pooling.FITTED
+  reads its statistics from params["pool"]."""
   check_timesteps(spec, timesteps)
   check_error(error)
+  check_pool(pool, {})
   fn = functools.partial(parallel_scores, spec, timesteps=tuple(timesteps), target=target, chunk=chunk,
-                         dtype=dtype, error=error)
+                         dtype=dtype, error=error, pool=pool)
   return raw_score_fn(fn, spec.length, _dims(spec))
 
 
 def rolling_terms(spec: diffusion.Spec, net_params, batch: dict, key, j, timesteps=DEFAULT_TIMESTEPS,
-                  target: str = "posterior_mean", dtype: str = "float32", error: str = DEFAULT_ERROR):
-  """[N] the term of noise level timesteps[j % K] alone in the parallel score's mean over K, for
-  scaled windows; j may be traced. The mean of K such terms over K levels is a K-level score."""
+                  target: str = "posterior_mean", dtype: str = "float32", error: str = DEFAULT_ERROR,
+                  pool_stats=None):
+  """[N] the term of noise level timesteps[j % K] alone in the parallel score's mean over K ("mean"
+  pool; pool_stats unused), for scaled windows; j may be traced. The mean of K such terms over K
+  levels is a K-level score."""
+  del pool_stats
   ts = jnp.asarray(timesteps, jnp.int32)
   t = jax.lax.dynamic_slice_in_dim(ts, jnp.asarray(j, jnp.int32) % ts.shape[0], 1)
   return parallel_scores(spec, net_params, batch, key, t, target=target, chunk=0, dtype=dtype, error=error)

@@ -24,7 +24,7 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from anofjax import cli, evaluation, experiment, metrics, migrate, pooling, scoring, sources
+from anofjax import cli, evaluation, experiment, metrics, migrate, pool_fit, pooling, scoring, sources
 from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
@@ -45,7 +45,7 @@ class Choice:
   measures the others against, and the rule in words (`rule` below computes it). pools: for a choice of
   how to pool one-step errors, {name: pool of anofjax/pooling.py}; every candidate is then computed
   from one error tensor per workdir (the network runs once, not once per candidate), and a candidate's
-  overrides are the score settings that make it the detector's scorer ({} where it is none yet)."""
+  overrides are the score settings that make it the detector's scorer."""
 
   candidates: dict
   reference: str
@@ -74,13 +74,14 @@ SCORE_POOLS = {
     "newest 16 steps": "newest_steps",
     "ELBO weighting": "elbo",
 }
-# The score settings that make a pool the detector's scorer.
-POOL_SETTINGS = {"paper": {"eval.timesteps": T90, "eval.error": "norm"},
-                 "squared": {"eval.timesteps": T90, "eval.error": "squared"},
-                 "texture": {"eval.timesteps": T30, "eval.error": "norm"}}
+# The score settings that make each pool the detector's scorer.
+POOL_SETTINGS = {p: {"eval.timesteps": T90, "eval.error": "norm", "eval.pool": p} for p in scoring.POOLS}
+POOL_SETTINGS |= {"paper": {"eval.timesteps": T90, "eval.error": "norm", "eval.pool": "mean"},
+                  "squared": {"eval.timesteps": T90, "eval.error": "squared", "eval.pool": "mean"},
+                  "texture": {"eval.timesteps": T30, "eval.error": "norm", "eval.pool": "mean"}}
 CHOICES = {
     "score": Choice(
-        candidates={name: POOL_SETTINGS.get(p, {}) for name, p in SCORE_POOLS.items()},
+        candidates={name: POOL_SETTINGS[p] for name, p in SCORE_POOLS.items()},
         reference="L2 error, t = 1, 10, ..., 90", rule=RULE, pools=SCORE_POOLS),
     "timesteps": Choice(
         candidates={
@@ -108,7 +109,7 @@ def choice_splits(data: ml_collections.ConfigDict) -> dict:
   """The readable splits of a data config, each at most WINDOWS[split] windows (a fixed random subset);
   the test windows are dropped before anything is scored."""
   s = sources.load_splits(data, progress=False)
-  rng = np.random.default_rng(np.random.SeedSequence([data.seed, 0x5E1]))
+  rng = np.random.default_rng(np.random.SeedSequence([data.seed, pool_fit.SUBSET_SEED]))  # train: pool_fit.subset
   pick = {k: np.sort(rng.choice(len(s[k]), WINDOWS[k], replace=False)) if len(s[k]) > WINDOWS[k] else
           np.arange(len(s[k])) for k in READABLE}
   out = {k: readable(s, k).take(pick[k]) for k in READABLE}
@@ -135,7 +136,7 @@ def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
 def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
   """AUROC, AUPRC, F1_c and F1_best on the validation windows, F1_c's threshold from calibration."""
   config = _config(workdir, overrides)
-  det = experiment.restore(config, workdir)
+  det = experiment.restore(config, workdir, {"train": readable(splits, "train")})  # a pool's fit reads train
   key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
   cal, val = readable(splits, "calibration"), readable(splits, "validation")
   s_cal = det.score(cal.roles(), det.scorers[0], jax.random.fold_in(key, 0), config.eval.batch_size)
@@ -149,7 +150,7 @@ def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
   """{candidate: validation figures} of every pool (anofjax/pooling.py) from one error tensor per split:
   the workdir's default detector's errors at t = 1, 10, ..., 90, with the noise keys validation_figures
   uses (so the pool "paper" is its parallel score at these timesteps); the pools' statistics fitted on
-  the training windows, which are all normal."""
+  the training windows, which are all normal, as anofjax/pool_fit.py fits them for the scorer."""
   config = _config(workdir, {})
   det = experiment.restore(config, workdir)
   if det.model is None or "parallel" not in det.fns:
@@ -161,12 +162,9 @@ def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
   err = lambda w, k: scoring.batched_step_errors(spec, det.params, w.roles(), k, ts, bs, config.eval.target)
   feats = lambda w: pooling.window_features(*(np.asarray(a) for a in _scaled_state(det, w)))
   train, cal, val = (readable(splits, k) for k in ("train", "calibration", "validation"))
-  if set(np.unique(train.label).tolist()) - {0}:
-    raise ValueError(f"{workdir}: the training windows hold anomalies; the pools' statistics need normal ones")
-  e = {"train": err(train, jax.random.fold_in(key, 2)), "calibration": err(cal, jax.random.fold_in(key, 0)),
-       "validation": err(val, jax.random.fold_in(key, 1))}
-  f = {"train": feats(train), "calibration": feats(cal), "validation": feats(val)}
-  stats = pooling.fit(e["train"], f["train"], ts)
+  stats = pool_fit.fit(det, train, pool_fit.key_for(config.eval.seed), ts, config.eval.target, bs)
+  e = {"calibration": err(cal, jax.random.fold_in(key, 0)), "validation": err(val, jax.random.fold_in(key, 1))}
+  f = {"calibration": feats(cal), "validation": feats(val)}
   betas = np.asarray(spec.schedule().betas)[np.asarray(ts)]
   out = {}
   for name, p in pools.items():

@@ -40,6 +40,7 @@ def test_score_settings_and_calibration_minutes_given_on_the_command_line_name_t
   assert online_long.run_tag({}) == online_long.run_tag({}, 10.0) == ""
   assert online_long.run_tag({"timesteps": (1, 10, 20)}) == "-t1_10_20"
   assert online_long.run_tag({"timesteps": (1, 90), "error": "norm"}, 60) == "-t1_90-norm-cal60min"
+  assert online_long.run_tag({"pool": "fused"}) == "-fused"
   assert online_long.run_tag({}, 2.5) == "-cal2.5min"
   assert online_long.RESULT_FILE.format(mode="rolling", fit="gumbel", tag="-norm") == \
       "online_long-rolling-gumbel-norm.json"

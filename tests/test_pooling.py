@@ -104,3 +104,56 @@ def test_the_batched_error_tensor_is_the_parallel_scorers_score():
   bad["force"][2, 5, 1] = np.nan
   with pytest.raises(ValueError, match="window 2: force channel 1, step 5"):
     scoring.batched_step_errors(spec, params, bad, key, ts, batch_size=4)
+
+
+def test_every_pool_in_jax_equals_numpy():
+  import jax.numpy as jnp
+
+  rng = np.random.default_rng(2)
+  e = rng.uniform(0.2, 2.0, (len(TS), 50, 20))
+  state, cond = rng.normal(size=(50, 20, 3)), rng.normal(size=(50, 2))
+  f = pooling.window_features(state, cond)
+  stats = pooling.fit(e, f, TS)
+  jstats = {k: jnp.asarray(v, jnp.float32) for k, v in stats.items()}
+  jf = pooling.window_features(jnp.asarray(state, jnp.float32), jnp.asarray(cond, jnp.float32), xp=jnp)
+  np.testing.assert_allclose(jf, f, rtol=1e-5, atol=1e-5)
+  for name in pooling.POOLS:
+    got = jax.jit(lambda e: pooling.pool(name, e, TS, BETAS, jstats, jf, xp=jnp))(jnp.asarray(e, jnp.float32))
+    np.testing.assert_allclose(got, pooling.pool(name, e, TS, BETAS, stats, f), rtol=2e-4, atol=2e-4, err_msg=name)
+
+
+@pytest.mark.parametrize("pool", [p for p in scoring.POOLS if p != "mean"])
+def test_the_parallel_scorer_pools_as_the_numpy_pools_do_chunked_or_not(pool):
+  spec = diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, down_dims=(16, 32), time_embed_dim=32)
+  net = diffusion.init_params(spec, jax.random.PRNGKey(0))
+  rng = np.random.default_rng(1)
+  scaler = {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)}
+            for r, d in (("force", 6), ("state", 9), ("cond", 3))}
+  w = {"force": rng.uniform(-1, 1, (40, 16, 6)).astype(np.float32),
+       "state": rng.uniform(-1, 1, (40, 16, 9)).astype(np.float32),
+       "cond": rng.uniform(-1, 1, (40, 3)).astype(np.float32)}
+  key, ts = jax.random.PRNGKey(5), (1, 10, 40, 90)
+  e = scoring.batched_step_errors(spec, {"net": net, "scaler": scaler}, w, key, ts, batch_size=40)
+  f = pooling.window_features(w["state"], w["cond"])  # the scaler maps [-1, 1] onto itself
+  stats = pooling.fit(e, f, ts)
+  want = pooling.pool(pool, e, ts, np.asarray(spec.schedule().betas)[list(ts)], stats, f)
+  params = {"net": net, "scaler": scaler, "pool": {k: np.asarray(v, np.float32) for k, v in stats.items()}}
+  for chunk in (0, 16):
+    fn = jax.jit(scoring.make_parallel_score_fn(spec, ts, chunk=chunk, pool=pool))
+    got = scoring.score_batched(fn, params, w, key, 40)  # batched_step_errors' noise keys
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-3, err_msg=f"{pool}, chunk {chunk}")
+  if pool in pooling.FITTED:
+    with pytest.raises(ValueError, match="needs the statistics"):
+      jax.jit(scoring.make_parallel_score_fn(spec, ts, pool=pool))({"net": net, "scaler": scaler}, w, key)
+
+
+def test_the_pool_fit_refuses_anomalous_windows_and_subsets_as_the_selection_does():
+  from types import SimpleNamespace
+
+  from anofjax import pool_fit
+
+  with pytest.raises(ValueError, match="need normal windows"):
+    pool_fit.fit(None, SimpleNamespace(label=np.array([0, 1, 0])), None, TS)
+  a, b = pool_fit.subset(20000, 3), pool_fit.subset(20000, 3)
+  assert len(a) == pool_fit.WINDOWS and np.array_equal(a, b) and np.all(np.diff(a) > 0)
+  assert not np.array_equal(a, pool_fit.subset(20000, 4)) and np.array_equal(pool_fit.subset(10, 3), np.arange(10))

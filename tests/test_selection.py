@@ -137,7 +137,7 @@ def test_a_pooled_choice_scores_its_paper_pool_as_the_detector_does(smoke_run, m
   _, workdir, _ = smoke_run
   pools = {"paper": "paper", "two-sided": "state_two_sided", "newest": "newest_steps"}
   monkeypatch.setitem(selection.CHOICES, "score", selection.Choice(
-      candidates={"paper": selection.POOL_SETTINGS["paper"], "two-sided": {}, "newest": {}}, reference="paper",
+      candidates={n: selection.POOL_SETTINGS[p] for n, p in pools.items()}, reference="paper",
       rule="test rule", pools=pools))
   sel = selection.select("score", [workdir], progress=False)
   assert [r["candidate"] for r in sel["runs"]] == list(pools)
@@ -147,9 +147,16 @@ def test_a_pooled_choice_scores_its_paper_pool_as_the_detector_does(smoke_run, m
   for m in ("AUROC", "AUPRC", "F1_c", "F1_best"):
     assert pooled[m] == pytest.approx(direct[m], abs=1e-6)
   assert sel["runs"][1]["AUROC"] != pytest.approx(pooled["AUROC"], abs=1e-6)
+  # A fitted pool as the detector's scorer: its statistics fitted on the training windows, then read back.
+  fitted = selection.validation_figures(workdir, selection.POOL_SETTINGS["state_two_sided"], splits)
+  assert os.path.exists(os.path.join(workdir, "pool.json"))
+  for m in ("AUROC", "AUPRC"):
+    assert fitted[m] == pytest.approx(sel["runs"][1][m], abs=2e-3)
+  again = selection.validation_figures(workdir, selection.POOL_SETTINGS["state_two_sided"], splits)
+  assert again["AUROC"] == fitted["AUROC"]
 
 
 def test_a_candidate_that_is_no_setting_is_refused(smoke_run):
   _, workdir, _ = smoke_run
-  with pytest.raises(KeyError, match="eval.pool is not a setting"):
-    selection._config(workdir, {"eval.pool": "fused"})
+  with pytest.raises(KeyError, match="eval.pooling is not a setting"):
+    selection._config(workdir, {"eval.pooling": "fused"})

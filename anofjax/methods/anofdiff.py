@@ -19,7 +19,8 @@ NAME = "AnoF-Diff"
 NAMES = {"force": NAME, "force_state_cond": "Diffusion ablation", "force_state": "Diffusion ablation (no c)"}
 # The network's and the diffusion's settings are diffusion.Spec's: its field defaults are the one source.
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(diffusion.Spec) if f.default is not dataclasses.MISSING}
-SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, target="posterior_mean",
+SCORE_DEFAULTS = dict(timesteps=scoring.DEFAULT_TIMESTEPS, error=scoring.DEFAULT_ERROR, pool=scoring.DEFAULT_POOL,
+                      target="posterior_mean",
                       iterative_start=100, iterative_clip=1.0, score_chunk=scoring.DEFAULT_CHUNK,
                       score_dtype="float32")
 SMOKE = dict(down_dims=(16, 32), time_embed_dim=32)
@@ -40,6 +41,7 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
   spec = make_spec(hp, dims, length)
   scoring.check_timesteps(spec, score["timesteps"], score["iterative_start"])
   scoring.check_error(score["error"])
+  scoring.check_pool(score["pool"], {})  # its statistics come with the params
   sched = spec.schedule()
 
   def loss(params, batch, key):
@@ -50,18 +52,27 @@ def build(hp: dict, dims: dict, length: int, score: dict) -> Model:
                                dtype=score["score_dtype"])
   # "paper" is last so that the earlier scorers keep their noise keys (evaluation folds in the index).
   scorers = {
-      "parallel": functools.partial(one_step, timesteps=tuple(score["timesteps"]), error=score["error"]),
-      "iterative": functools.partial(scoring.iterative_scores, spec, start=score["iterative_start"],
-                                     clip=score["iterative_clip"]),
-      "paper": functools.partial(one_step, timesteps=scoring.PAPER_TIMESTEPS, error="norm"),
+      "parallel": functools.partial(one_step, timesteps=tuple(score["timesteps"]), error=score["error"],
+                                    pool=score["pool"]),
+      "iterative": _unpooled(functools.partial(scoring.iterative_scores, spec, start=score["iterative_start"],
+                                               clip=score["iterative_clip"])),
+      "paper": _unpooled(functools.partial(one_step, timesteps=scoring.PAPER_TIMESTEPS, error="norm")),
   }
-  terms = functools.partial(scoring.rolling_terms, spec, timesteps=tuple(score["timesteps"]), target=score["target"],
-                            dtype=score["score_dtype"], error=score["error"])
+  # Rolling-K averages one level's term per sample: a mean over K, which the other pools are not.
+  terms = None if score["pool"] != "mean" else functools.partial(
+      scoring.rolling_terms, spec, timesteps=tuple(score["timesteps"]), target=score["target"],
+      dtype=score["score_dtype"], error=score["error"])
   return Model(name=NAMES[spec.diffuse],
                recipe=dict(method="anofdiff", hp=dict(hp, down_dims=list(hp["down_dims"])), dims=dict(dims),
                          length=length),
                init=functools.partial(diffusion.init_params, spec), loss=loss, scorers=scorers,
-               score_settings=dict(score, timesteps=list(score["timesteps"])), terms=terms, n_terms=len(score["timesteps"]))
+               score_settings=dict(score, timesteps=list(score["timesteps"])), terms=terms,
+               n_terms=len(score["timesteps"]) if terms is not None else None)
+
+
+def _unpooled(fn):
+  """fn(net, batch, key) that also takes (and ignores) the default scorer's pool statistics."""
+  return lambda net, batch, key, pool_stats=None: fn(net, batch, key)
 
 
 METHOD = Method(key="anofdiff", name=NAME, defaults=DEFAULTS, smoke=SMOKE, build=build,
