@@ -213,8 +213,9 @@ def check_pool(pool: str, pool_stats: dict | None = None) -> None:
   if pool not in POOLS:
     raise ValueError(f"eval.pool must be one of {POOLS}, got {pool!r}")
   if pool in pooling.FITTED and pool_stats is None:
-    raise ValueError(f"eval.pool = {pool!r} needs the statistics of normal training windows (params['pool'], "
-                     "fitted by anofjax.pool_fit.fit from the workdir's training split)")
+    raise ValueError(f"eval.pool = {pool!r} needs the statistics of normal training windows in params['pool'] "
+                     "(W/pool.json): `python evaluate.py --config CONFIG --workdir W --config.eval.pool="
+                     f"{pool}` fits them on W's training split and writes them")
 
 
 def check_error(error: str) -> None:

@@ -158,6 +158,7 @@ def _out(entry, tmp_path) -> list:
     ("--config.eval.timesteps=(1.5,10)", "flag --config.eval.timesteps=[1.5, 10]: must be a non-empty tuple of "
                                          "integers"),
     ("--config.eval.error=mse", "flag --config.eval.error=mse: must be 'squared' or 'norm'"),
+    ("--config.eval.pool=max", "flag --config.eval.pool=max: must be one of ('mean', 'standardised'"),
     ("--config.eval.score_dtype=float16", "flag --config.eval.score_dtype=float16: must be 'float32' or 'bfloat16'"),
     ("--config.eval.iterative_start=0", "flag --config.eval.iterative_start=0: must be >= 1"),
     ("--config.eval.stepz=3", "unknown config key stepz"),

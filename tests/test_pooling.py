@@ -157,3 +157,16 @@ def test_the_pool_fit_refuses_anomalous_windows_and_subsets_as_the_selection_doe
   a, b = pool_fit.subset(20000, 3), pool_fit.subset(20000, 3)
   assert len(a) == pool_fit.WINDOWS and np.array_equal(a, b) and np.all(np.diff(a) > 0)
   assert not np.array_equal(a, pool_fit.subset(20000, 4)) and np.array_equal(pool_fit.subset(10, 3), np.arange(10))
+
+
+def test_a_workdir_scored_with_a_fitted_pool_and_no_statistics_says_how_to_fit_them(smoke_run):
+  from anofjax import detector
+
+  _, workdir, _ = smoke_run
+  det = detector.load(workdir, pool="fused", timesteps=(1, 50))  # no pool.json of these levels
+  assert "pool" not in det.params
+  w = {"force": np.zeros((2, det.length, det.dims["force"]), np.float32),
+       "state": np.zeros((2, det.length, det.dims["state"]), np.float32),
+       "cond": np.zeros((2, det.dims["cond"]), np.float32)}
+  with pytest.raises(ValueError, match=r"python evaluate.py --config CONFIG --workdir W --config.eval.pool=fused"):
+    det.fn(det.params, w, jax.random.PRNGKey(0))
