@@ -258,6 +258,22 @@ def table(sel: dict) -> str:
   return "\n".join(lines)
 
 
+def kinds_table(sel: dict) -> str:
+  """Markdown: candidates x (dataset, anomaly kind), each kind's validation AUROC, mean over runs."""
+  cols = list(dict.fromkeys((r["dataset"], k) for r in sel["runs"] for k in r.get("by_kind", {})))
+  if not cols:
+    return ""
+  lines = ["| candidate | " + " | ".join(f"{d} {k}" for d, k in cols) + " |", "|" + "---|" * (len(cols) + 1)]
+  for c in sel["per_dataset"]:
+    cells = []
+    for d, k in cols:
+      v = [r["by_kind"][k]["AUROC"] for r in sel["runs"] if r["candidate"] == c and r["dataset"] == d
+           and k in r.get("by_kind", {})]
+      cells.append(f"{np.mean(v):.3f}" if v else "")
+    lines.append(f"| {c} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
+
+
 def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_enum("what", None, list(CHOICES), "the choice to make", flag_values=fv, required=True)
   flags.DEFINE_list("workdirs", None, "fitted workdirs or glob patterns (quote them)", flag_values=fv, required=True)
@@ -274,8 +290,9 @@ def main(argv=None) -> int:
   path = os.path.join(fv.out, f"{fv.what}.json")
   _write(path, sel)  # the choice is on disk before any test window is scored
   md = table(sel)
+  kinds = kinds_table(sel)
   with open(os.path.join(fv.out, f"{fv.what}.md"), "w") as f:
-    f.write(md + f"\n\nRule: {sel['rule']}\n")
+    f.write(md + f"\n\nRule: {sel['rule']}\n" + (f"\nValidation AUROC per anomaly kind:\n\n{kinds}\n" if kinds else ""))
   print(md + f"\nwinner: {sel['winner']}", flush=True)
   if fv.test:
     for r in test_figures(path, fv.progress):

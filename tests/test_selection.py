@@ -141,6 +141,10 @@ def test_a_pooled_choice_scores_its_paper_pool_as_the_detector_does(smoke_run, m
       rule="test rule", pools=pools))
   sel = selection.select("score", [workdir], progress=False)
   assert [r["candidate"] for r in sel["runs"]] == list(pools)
+  kinds = selection.kinds_table(sel).splitlines()
+  kind = next(iter(sel["runs"][0]["by_kind"]))
+  assert f"placement {kind}" in kinds[0] and len(kinds) == 2 + len(pools)
+  assert f"{sel['runs'][0]['by_kind'][kind]['AUROC']:.3f}" in kinds[2]
   splits = selection.choice_splits(json_config(workdir).data)
   direct = selection.validation_figures(workdir, selection.POOL_SETTINGS["paper"], splits)
   pooled = sel["runs"][0]
