@@ -203,8 +203,8 @@ def _base_config(task: str, method: str) -> ml_collections.ConfigDict:
 
   score = anofdiff.SCORE_DEFAULTS
   c.eval = e = ml_collections.ConfigDict()
-  e.timesteps = tuple(score["timesteps"])  # K = 10: 1, 10, ..., 90 (chosen on validation: docs/protocol.md)
-  e.error = score["error"]  # the "norm" of the error per timestep (the paper's Eq. 9), or its "squared"
+  e.timesteps = tuple(score["timesteps"])  # K = 10: 1, 10, ..., 90 (with error and pool chosen on validation: docs/protocol.md)
+  e.error = score["error"]  # the "squared" error per timestep (chosen on validation), or its "norm" (the paper's Eq. 9)
   e.pool = score["pool"]  # "mean" over K, or a pool of anofjax/pooling.py (docs/protocol.md#the-default-score)
   e.target = score["target"]  # f_{t-1}: posterior mean given f_0, f_t ("sample" draws from it)
   e.k_std = 0.5  # F1_c threshold: mean + 0.5 std of the calibration scores

@@ -28,10 +28,11 @@ ERRORS = ("norm", "squared")
 POOLS = ("mean",) + tuple(p for p in pooling.POOLS if p not in ("paper", "squared", "texture"))
 DEFAULT_POOL = "mean"
 # The default score: the winner of results/selection/score.json (docs/protocol.md), chosen on the
-# validation windows of the simulated tasks, UCI and IPA by a rule written before the runs; it is the
-# paper's score (the L2 error at K = 10).
+# validation windows of simulation version 3's four tasks, UCI and IPA by a rule written before the
+# runs: the squared one-step error at the paper's ten levels, averaged (the paper's Eq. 9 averages
+# the norm: the "paper" scorer).
 DEFAULT_TIMESTEPS = PAPER_TIMESTEPS
-DEFAULT_ERROR = "norm"
+DEFAULT_ERROR = "squared"
 
 
 def check_windows(length: int, dims: dict, windows: dict) -> None:

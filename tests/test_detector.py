@@ -65,7 +65,8 @@ def test_load_returns_the_detector_with_its_sizes_settings_and_no_threshold_befo
   assert (s.name, s.scorer, s.length, s.dims) == ("AnoF-Diff", "parallel", cfg.data.window,
                                                   {"force": 6, "state": state, "cond": 0})
   assert s.scorers == ("parallel", "iterative", "paper") and s.chains == {"iterative": "iterative_windows"}
-  assert s.score_settings["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score_settings["error"] == "norm"
+  assert s.score_settings["timesteps"] == list(scoring.PAPER_TIMESTEPS) and s.score_settings["error"] == "squared"
+  assert s.score_settings["pool"] == "mean"
   assert s.threshold is None and s.calibration is None
   assert "timesteps" not in s.meta["recipe"]["hp"]  # the checkpoint stores what defines the parameters only
   with pytest.raises(ValueError, match="has scorers \\['parallel', 'iterative', 'paper'\\], not 'nope'"):
@@ -140,14 +141,15 @@ def test_the_threshold_holds_only_for_the_scorer_and_settings_it_was_calibrated_
   assert detector.load(str(wd), timesteps=(1, 10, 20)).threshold is None
   assert detector.load(str(wd), scorer="iterative").threshold is None
   # Files written before calibrations recorded their settings, or before the error setting existed, were
-  # calibrated with the paper's score (K = 10, norm), today's default: their tau holds for it, for no other.
+  # calibrated with the paper's score (K = 10, norm), the default of that time: their tau holds for it,
+  # not for today's default (the squared error).
   paper = dict(timesteps=scoring.PAPER_TIMESTEPS, error="norm")
   recorded = {k: v for k, v in dict(default.score_settings, timesteps=list(scoring.PAPER_TIMESTEPS)).items() if k != "error"}
   for older in (dict(threshold=0.5, rule="max", calibration_runs=3), dict(threshold=0.5, scorer="parallel",
                                                                           score=recorded)):
     (wd / "online.json").write_text(json.dumps(older))
     assert detector.load(str(wd), **paper).threshold == 0.5
-    assert detector.load(str(wd)).threshold == 0.5  # the default score is the paper's
+    assert detector.load(str(wd)).threshold is None
     assert detector.load(str(wd), timesteps=scoring.PAPER_TIMESTEPS, error="squared").threshold is None
     assert detector.load(str(wd), timesteps=(1, 10, 20, 30)).threshold is None
   assert detector.load(str(wd), scorer="paper").threshold is None  # another scorer's name

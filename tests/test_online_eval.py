@@ -137,7 +137,7 @@ def test_exported_workdir_carries_the_threshold_and_matches_the_scorer(calibrate
   export.export_workdir(workdir, path, streams=2)
   call, meta = export.load(path)
   assert meta["threshold"] == result["threshold"] and meta["rule"] == "max"
-  assert meta["timesteps"] == list(scoring.PAPER_TIMESTEPS) and meta["score"]["error"] == "norm"  # the default
+  assert meta["timesteps"] == list(scoring.PAPER_TIMESTEPS) and meta["score"]["error"] == "squared"  # the default
   fn, params = detector.load_scorer(workdir)
   L, d = meta["length"], meta["dims"]
   rng = np.random.default_rng(0)
