@@ -86,17 +86,23 @@ def test_standardised_and_fused_pools_against_their_fit():
     pooling.pool("max", e, TS, BETAS)
 
 
-def test_the_batched_error_tensor_is_the_parallel_scorers_score():
+def _random_scorer(n, seed):
+  """(spec, {"net", "scaler"}, windows) of an untrained small network; the scaler maps [-1, 1] onto itself."""
   spec = diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, down_dims=(16, 32), time_embed_dim=32)
   net = diffusion.init_params(spec, jax.random.PRNGKey(0))
-  rng = np.random.default_rng(0)
+  rng = np.random.default_rng(seed)
   scaler = {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)}
             for r, d in (("force", 6), ("state", 9), ("cond", 3))}
-  w = {"force": rng.uniform(-1, 1, (11, 16, 6)).astype(np.float32),
-       "state": rng.uniform(-1, 1, (11, 16, 9)).astype(np.float32),
-       "cond": rng.uniform(-1, 1, (11, 3)).astype(np.float32)}
-  params, key, ts = {"net": net, "scaler": scaler}, jax.random.PRNGKey(3), (1, 10, 40)
-  want = scoring.score_batched(jax.jit(scoring.make_parallel_score_fn(spec, ts)), params, w, key, 4)
+  w = {"force": rng.uniform(-1, 1, (n, 16, 6)).astype(np.float32),
+       "state": rng.uniform(-1, 1, (n, 16, 9)).astype(np.float32),
+       "cond": rng.uniform(-1, 1, (n, 3)).astype(np.float32)}
+  return spec, {"net": net, "scaler": scaler}, w
+
+
+def test_the_batched_error_tensor_is_the_parallel_scorers_score():
+  spec, params, w = _random_scorer(11, 0)
+  key, ts = jax.random.PRNGKey(3), (1, 10, 40)
+  want = scoring.score_batched(jax.jit(scoring.make_parallel_score_fn(spec, ts, error="norm")), params, w, key, 4)
   e = scoring.batched_step_errors(spec, params, w, key, ts, batch_size=4)
   assert e.shape == (3, 11, 16)
   np.testing.assert_allclose(pooling.pool("paper", e, ts, np.ones(3)), want, rtol=1e-5)
@@ -124,27 +130,20 @@ def test_every_pool_in_jax_equals_numpy():
 
 @pytest.mark.parametrize("pool", [p for p in scoring.POOLS if p != "mean"])
 def test_the_parallel_scorer_pools_as_the_numpy_pools_do_chunked_or_not(pool):
-  spec = diffusion.Spec(length=16, force_dim=6, state_dim=9, cond_dim=3, down_dims=(16, 32), time_embed_dim=32)
-  net = diffusion.init_params(spec, jax.random.PRNGKey(0))
-  rng = np.random.default_rng(1)
-  scaler = {r: {"lo": -np.ones(d, np.float32), "hi": np.ones(d, np.float32)}
-            for r, d in (("force", 6), ("state", 9), ("cond", 3))}
-  w = {"force": rng.uniform(-1, 1, (40, 16, 6)).astype(np.float32),
-       "state": rng.uniform(-1, 1, (40, 16, 9)).astype(np.float32),
-       "cond": rng.uniform(-1, 1, (40, 3)).astype(np.float32)}
+  spec, params0, w = _random_scorer(40, 1)
   key, ts = jax.random.PRNGKey(5), (1, 10, 40, 90)
-  e = scoring.batched_step_errors(spec, {"net": net, "scaler": scaler}, w, key, ts, batch_size=40)
-  f = pooling.window_features(w["state"], w["cond"])  # the scaler maps [-1, 1] onto itself
+  e = scoring.batched_step_errors(spec, params0, w, key, ts, batch_size=40)
+  f = pooling.window_features(w["state"], w["cond"])
   stats = pooling.fit(e, f, ts)
   want = pooling.pool(pool, e, ts, np.asarray(spec.schedule().betas)[list(ts)], stats, f)
-  params = {"net": net, "scaler": scaler, "pool": {k: np.asarray(v, np.float32) for k, v in stats.items()}}
+  params = dict(params0, pool={k: np.asarray(v, np.float32) for k, v in stats.items()})
   for chunk in (0, 16):
     fn = jax.jit(scoring.make_parallel_score_fn(spec, ts, chunk=chunk, pool=pool))
     got = scoring.score_batched(fn, params, w, key, 40)  # batched_step_errors' noise keys
     np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-3, err_msg=f"{pool}, chunk {chunk}")
   if pool in pooling.FITTED:
     with pytest.raises(ValueError, match="needs the statistics"):
-      jax.jit(scoring.make_parallel_score_fn(spec, ts, pool=pool))({"net": net, "scaler": scaler}, w, key)
+      jax.jit(scoring.make_parallel_score_fn(spec, ts, pool=pool))(params0, w, key)
 
 
 def test_the_pool_fit_refuses_anomalous_windows_and_subsets_as_the_selection_does():
