@@ -45,8 +45,13 @@ def fit(det: detector_lib.Detector, train, key, timesteps, target: str = "poster
   spec = anofdiff.make_spec(recipe["hp"], recipe["dims"], recipe["length"])
   params = {"net": det.params["net"], "scaler": det.params["scaler"]}
   e = scoring.batched_step_errors(spec, params, train.roles(), key, timesteps, batch_size, target)
-  scaled = scaling.apply_windows(det.params["scaler"], train.roles())
-  return pooling.fit(e, pooling.window_features(np.asarray(scaled["state"]), np.asarray(scaled["cond"])), timesteps)
+  return pooling.fit(e, features(det, train), timesteps)
+
+
+def features(det: detector_lib.Detector, windows) -> np.ndarray:
+  """[N, F] pooling.window_features of windows (a Windows) scaled as the detector scales them."""
+  scaled = scaling.apply_windows(det.params["scaler"], windows.roles())
+  return pooling.window_features(np.asarray(scaled["state"]), np.asarray(scaled["cond"]))
 
 
 def ensure(config, workdir: str, det: detector_lib.Detector, splits: dict) -> detector_lib.Detector:

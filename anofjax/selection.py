@@ -25,7 +25,6 @@ import numpy as np
 from absl import flags
 
 from anofjax import cli, evaluation, experiment, metrics, migrate, pool_fit, pooling, scoring, sources
-from anofjax.data import scaling
 from anofjax.methods import anofdiff
 
 READABLE = ("train", "calibration", "validation")  # what a choice may see
@@ -160,11 +159,10 @@ def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
   ts, bs = scoring.PAPER_TIMESTEPS, config.eval.batch_size
   key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
   err = lambda w, k: scoring.batched_step_errors(spec, det.params, w.roles(), k, ts, bs, config.eval.target)
-  feats = lambda w: pooling.window_features(*(np.asarray(a) for a in _scaled_state(det, w)))
   train, cal, val = (readable(splits, k) for k in ("train", "calibration", "validation"))
   stats = pool_fit.fit(det, train, pool_fit.key_for(config.eval.seed), ts, config.eval.target, bs)
   e = {"calibration": err(cal, jax.random.fold_in(key, 0)), "validation": err(val, jax.random.fold_in(key, 1))}
-  f = {"calibration": feats(cal), "validation": feats(val)}
+  f = {"calibration": pool_fit.features(det, cal), "validation": pool_fit.features(det, val)}
   betas = np.asarray(spec.schedule().betas)[np.asarray(ts)]
   out = {}
   for name, p in pools.items():
@@ -174,12 +172,6 @@ def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
                      n_calibration=len(cal), n_validation=len(val),
                      by_kind=evaluation.by_kind(s_val, val.label, splits["validation_kind"]))
   return out
-
-
-def _scaled_state(det, windows) -> tuple:
-  """(state [N, L, Ds], cond [N, Dc]) of windows scaled as the detector scales them."""
-  scaled = scaling.apply_windows(det.params["scaler"], windows.roles())
-  return scaled["state"], scaled["cond"]
 
 
 def rule(choice: Choice, per_dataset: dict) -> tuple[str, dict]:
