@@ -48,7 +48,8 @@ CHECKSUMS_FORMAT = "anofjax-checkpoint-checksums-v1"
 
 
 def manager(workdir: str, save_every: int, keep: int = 2) -> ocp.CheckpointManager:
-  opts = ocp.CheckpointManagerOptions(save_interval_steps=save_every, max_to_keep=keep, create=True)
+  """keep: the newest steps kept (0: every saved step, for a study of the steps: anofjax/budget.py)."""
+  opts = ocp.CheckpointManagerOptions(save_interval_steps=save_every, max_to_keep=keep or None, create=True)
   return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, "checkpoints")), options=opts,
                                item_names=("state", "meta"))
 
@@ -169,7 +170,7 @@ def set_aside(workdir: str, steps) -> None:
     shutil.move(os.path.join(workdir, "checkpoints", str(step)), target)
 
 
-def resume(workdir: str, save_every: int, state, check: Callable[[dict], None]):
+def resume(workdir: str, save_every: int, state, check: Callable[[dict], None], keep: int = 2):
   """(manager, state) to train on: the workdir's newest intact checkpoint, or `state` if it has none.
 
   check: called with the checkpoint's stored meta before its state is read (whose shapes may differ);
@@ -177,7 +178,7 @@ def resume(workdir: str, save_every: int, state, check: Callable[[dict], None]):
   a warning naming them), so that training writes those steps anew instead of being refused by orbax
   for steps that already exist.
   """
-  mngr = manager(workdir, save_every)
+  mngr = manager(workdir, save_every, keep)
 
   def restore(step):
     check(restore_meta(mngr, step))
@@ -187,14 +188,14 @@ def resume(workdir: str, save_every: int, state, check: Callable[[dict], None]):
   if damaged:
     mngr.close()
     set_aside(workdir, damaged)
-    mngr = manager(workdir, save_every)
+    mngr = manager(workdir, save_every, keep)
   return mngr, state if step is None else restored
 
 
 # Settings that cannot change what is trained (the simulator's output does not depend on its process
 # count; logging and checkpoint intervals do not touch the parameters; where the data lie is not what
 # they are, which the data fingerprint records), so a workdir may be resumed with another value.
-NOT_DEFINING = ("data.workers", "data.root", "train.log_every", "train.save_every")
+NOT_DEFINING = ("data.workers", "data.root", "train.log_every", "train.save_every", "train.keep_checkpoints")
 
 
 def check_same_config(saved: dict, current: dict, workdir: str) -> None:

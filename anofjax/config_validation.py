@@ -40,7 +40,7 @@ def _number(key: str, v, lo=None, hi=None, lo_open=False, hi_open=False, integer
 INTEGERS_AT_LEAST = {
     "data.window": 2, "data.stride": 1, "data.n_train": 0, "data.n_calibration": 0,
     "data.n_validation": 0, "data.n_test": 0,
-    "train.steps": 1, "train.batch_size": 1, "train.warmup_steps": 0, "train.save_every": 1,
+    "train.steps": 1, "train.batch_size": 1, "train.warmup_steps": 0, "train.save_every": 1, "train.keep_checkpoints": 0,
     "train.log_every": 1, "diffusion.num_steps": 2, "eval.batch_size": 1, "eval.score_chunk": 0,
     "eval.iterative_windows": 0, "eval.chain_windows": 0, "parallel.devices": 0, "model.res_blocks": 1,
     "model.kernel_size": 1, "model.groups": 1, "model.time_embed_dim": 1,

@@ -199,6 +199,7 @@ def _base_config(task: str, method: str) -> ml_collections.ConfigDict:
   t.ema_decay = 0.995
   t.seed = 0
   t.save_every = 500
+  t.keep_checkpoints = 2  # the newest saved steps kept; 0 keeps every one (a budget study reads them all)
   t.log_every = 50
 
   score = anofdiff.SCORE_DEFAULTS

@@ -78,6 +78,19 @@ POOL_SETTINGS = {p: {"eval.timesteps": T90, "eval.error": "norm", "eval.pool": p
 POOL_SETTINGS |= {"paper": {"eval.timesteps": T90, "eval.error": "norm", "eval.pool": "mean"},
                   "squared": {"eval.timesteps": T90, "eval.error": "squared", "eval.pool": "mean"},
                   "texture": {"eval.timesteps": T30, "eval.error": "norm", "eval.pool": "mean"}}
+# The training budget (anofjax/budget.py), written before its runs: each budget its own run (its own
+# cosine schedule), seed 0, the default score; "early stopped" is the saved step of the longest run
+# with the lowest held-out normal loss (the training objective on calibration windows, no label read).
+BUDGETS = {"1,000 steps": 1000, "3,000 steps": 3000, "10,000 steps": 10000, "early stopped (of 10,000)": None}
+BUDGET_DEFAULTS = ("1,000 steps", "3,000 steps")  # the README's main job trains in under 10 minutes here
+BUDGET_RULE = (
+    "Datasets: socket (simulation version 3) and IPA, the simulated and the real dataset of the lowest "
+    "validation AUROC at 3,000 steps. A candidate's value is the mean over datasets of (AUROC + AUPRC) / 2 "
+    "on validation with the default score. The default budget is the better of 1,000 and 3,000 steps (the "
+    "budgets the README's main job can afford), the smaller unless the larger is more than 0.005 ahead. "
+    "10,000 steps, or early stopping within them, more than 0.005 ahead of that default becomes the named "
+    "config variant `long` (the better of the two, the plain 10,000 steps unless early stopping is more "
+    "than 0.005 ahead of it); otherwise the longer budget is not adopted.")
 CHOICES = {
     "score": Choice(
         candidates={name: POOL_SETTINGS[p] for name, p in SCORE_POOLS.items()},

@@ -160,7 +160,8 @@ def train(config: ml_collections.ConfigDict, workdir: str, splits: dict, stop_af
   # Locked before the first write: a second trainer would interleave metrics.jsonl and race orbax's steps.
   with workdir_lib.lock(workdir, enabled=jax.process_index() == 0), \
        workdir_lib.writing(os.path.join(workdir, "checkpoints")):
-    mngr, state = checkpoint.resume(workdir, tc.save_every, state, lambda saved: check_same_run(saved, meta, workdir))
+    mngr, state = checkpoint.resume(workdir, tc.save_every, state, lambda saved: check_same_run(saved, meta, workdir),
+                                    tc.get("keep_checkpoints", 2))
     start = int(state.step)
     # Data parallel over the mesh: the batch is split, the state replicated, XLA all-reduces the grads.
     step_fn = sharding.jit_train_step(
