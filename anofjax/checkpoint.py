@@ -220,15 +220,30 @@ def check_same_config(saved: dict, current: dict, workdir: str) -> None:
         "Use a fresh --workdir, or the config that made it.")
 
 
-def restore(workdir: str) -> dict:
-  """{"params", "meta", "step"} from the newest intact checkpoint: the EMA params (single-device arrays)
-  with the scaling constants (numpy) as a plain pytree, and the stored JSON (recipe, config, scaler).
-  Reads only: a workdir without checkpoints is an error, not an empty checkpoints/ folder."""
+def _folder(workdir: str) -> str:
   path = os.path.abspath(os.path.join(workdir, "checkpoints"))
   if not os.path.isdir(path):
     what = "does not exist" if not os.path.exists(workdir) else "holds no checkpoints/ folder"
     raise FileNotFoundError(f"{workdir} {what}: no checkpoint to restore; train first (python train.py "
                             f"--config ... --workdir {workdir}) or pass the workdir a training run wrote")
+  return path
+
+
+def steps(workdir: str) -> list[int]:
+  """The saved steps of a workdir's checkpoints, oldest first (train.keep_checkpoints=0 keeps them all)."""
+  mngr = ocp.CheckpointManager(_folder(workdir))
+  try:
+    return sorted(mngr.all_steps())
+  finally:
+    mngr.close()
+
+
+def restore(workdir: str, step: int | None = None) -> dict:
+  """{"params", "meta", "step"} from the newest intact checkpoint (or the given saved step, checked
+  against its checksums): the EMA params (single-device arrays) with the scaling constants (numpy) as a
+  plain pytree, and the stored JSON (recipe, config, scaler). Reads only: a workdir without checkpoints
+  is an error, not an empty checkpoints/ folder."""
+  path = _folder(workdir)
   mngr = ocp.CheckpointManager(path, item_handlers={"state": ocp.StandardCheckpointHandler(),
                                                     "meta": ocp.JsonCheckpointHandler()})
   # Onto this process's default device, whatever mesh the run was trained on (8 devices, another host):
@@ -244,7 +259,14 @@ def restore(workdir: str) -> dict:
     state = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
     return meta, state
 
-  step, out, _ = restore_newest_intact(mngr, workdir, restore)
+  if step is not None:
+    if step not in mngr.all_steps():
+      mngr.close()
+      raise FileNotFoundError(f"{workdir}: no checkpoint of step {step}; saved: {sorted(mngr.all_steps())}")
+    verify(mngr, step)
+    out = restore(step)
+  else:
+    step, out, _ = restore_newest_intact(mngr, workdir, restore)
   mngr.close()
   if step is None:
     raise FileNotFoundError(f"{workdir}: no checkpoint found under {path}; train first")

@@ -270,16 +270,19 @@ def from_fitted(key: str, fitted, scaler: dict, meta: dict, scorer: str | None =
                              else None), calibration=calibration)
 
 
-def load(workdir: str, scorer: str | None = None, **score_settings) -> Detector:
+def load(workdir: str, scorer: str | None = None, step: int | None = None, **score_settings) -> Detector:
   """The workdir's detector: its newest intact checkpoint, or a fitted method's pickle.
 
   scorer: which of the method's scorers `fn` is (default: its first, e.g. AnoF-Diff's "parallel").
+  step: a saved step of the checkpoints instead of the newest (a study of the steps: anofjax/budget.py).
   score_settings: replace the method's defaults, e.g. timesteps=(1, 10, 20), score_chunk=0,
     score_dtype="bfloat16" (AnoF-Diff; see anofjax.methods.anofdiff.SCORE_DEFAULTS).
   """
   calibration = read_calibration(workdir)
   pkl = fitted_file(workdir)
   if pkl is not None:
+    if step is not None:
+      raise ValueError(f"{workdir}: a fitted method has no training steps to choose from, got step={step}")
     if score_settings:
       raise ValueError(f"{workdir}: a fitted method has no score settings, got {sorted(score_settings)}")
     d = read_fitted(pkl)
@@ -288,7 +291,7 @@ def load(workdir: str, scorer: str | None = None, **score_settings) -> Detector:
                          calibration)
     except ValueError as e:
       raise ValueError(f"{workdir}: {e}") from None
-  restored = checkpoint.restore(workdir)
+  restored = checkpoint.restore(workdir, step)
   stored = migrate.meta(restored["meta"])
   model = methods.from_recipe(stored["recipe"], score_settings)
   params = restored["params"]

@@ -83,12 +83,13 @@ def _fit_library(config, workdir: str, splits: dict) -> detector.Detector:
   return det
 
 
-def restore(config: ml_collections.ConfigDict, workdir: str, splits: dict | None = None) -> detector.Detector:
-  """The workdir's detector, scored with the config's score settings (config.eval) (with its pool's
-  statistics fitted on splits["train"] where it needs them and has none: anofjax/pool_fit.py), refused
-  (ConfigMismatchError) if it was fitted with another defining config, or (DataChangedError) on other
-  data than `splits` were loaded from."""
-  det = detector.load(workdir, **methods.score_from_config(config))
+def restore(config: ml_collections.ConfigDict, workdir: str, splits: dict | None = None,
+            step: int | None = None) -> detector.Detector:
+  """The workdir's detector (its newest checkpoint, or saved `step`), scored with the config's score
+  settings (config.eval) (with its pool's statistics fitted on splits["train"] where it needs them and
+  has none: anofjax/pool_fit.py), refused (ConfigMismatchError) if it was fitted with another defining
+  config, or (DataChangedError) on other data than `splits` were loaded from."""
+  det = detector.load(workdir, step=step, **methods.score_from_config(config))
   check_same_run(config, workdir, det, splits)
   det = det.on(_scoring_mesh(config))
   return pool_fit.ensure(config, workdir, det, splits) if splits is not None else det

@@ -145,10 +145,11 @@ def _config(workdir: str, overrides: dict) -> ml_collections.ConfigDict:
   return c
 
 
-def validation_figures(workdir: str, overrides: dict, splits: dict) -> dict:
-  """AUROC, AUPRC, F1_c and F1_best on the validation windows, F1_c's threshold from calibration."""
+def validation_figures(workdir: str, overrides: dict, splits: dict, step: int | None = None) -> dict:
+  """AUROC, AUPRC, F1_c and F1_best on the validation windows, F1_c's threshold from calibration (of the
+  newest checkpoint, or of saved `step`)."""
   config = _config(workdir, overrides)
-  det = experiment.restore(config, workdir, {"train": readable(splits, "train")})  # a pool's fit reads train
+  det = experiment.restore(config, workdir, {"train": readable(splits, "train")}, step)  # a pool's fit reads train
   key = jax.random.fold_in(jax.random.PRNGKey(config.eval.seed), 0)
   cal, val = readable(splits, "calibration"), readable(splits, "validation")
   s_cal = det.score(cal.roles(), det.scorers[0], jax.random.fold_in(key, 0), config.eval.batch_size)

@@ -20,7 +20,7 @@ LAYERS = [
     ("experiment", ("anofjax.train", "anofjax.evaluation", "anofjax.metrics", "anofjax.range_metrics",
                     "anofjax.config_validation", "anofjax.workdir", "anofjax.experiment", "anofjax.selection",
                     "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay",
-                    "anofjax.entries", "anofjax.compare", "anofjax.staleness", "anofjax.report", "anofjax.pool_fit")),
+                    "anofjax.entries", "anofjax.compare", "anofjax.staleness", "anofjax.report", "anofjax.pool_fit", "anofjax.budget")),
     ("deployment", ("anofjax.deploy", "anofjax.robot_scorer")),
 ]
 

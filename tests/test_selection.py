@@ -105,8 +105,8 @@ def test_selection_on_a_smoke_run_writes_the_choice_before_the_test_figures(smok
   scored = []
   real_restore = selection.experiment.restore
 
-  def restore(config, wd, splits=None):  # every scored split, as the detector sees it
-    det = real_restore(config, wd, splits)
+  def restore(config, wd, splits=None, step=None):  # every scored split, as the detector sees it
+    det = real_restore(config, wd, splits, step)
     score = det.score
     object.__setattr__(det, "score", lambda w, *a: scored.append(len(w["force"])) or score(w, *a))
     return det
