@@ -32,9 +32,10 @@ DEFAULT_CONFIG = "configs/placement.py"  # read for --config.* overrides when no
 
 def run_one(method: str, task: str, seed: int, variant: str, root: str, progress: bool,
             overrides: dict | None = None, finished_only: bool = False,
-            shared: ml_collections.ConfigDict | None = None) -> list[dict]:
+            shared: ml_collections.ConfigDict | None = None, evaluate: bool = True) -> list[dict]:
   """The eval rows of ROOT/METHOD/TASK/seedSEED: its finished run's if current (staleness.finished),
-  else (unless finished_only) fitted and evaluated, or scored again if scored with other eval settings."""
+  else (unless finished_only) fitted and evaluated, or scored again if scored with other eval settings.
+  evaluate=False fits the cell (or resumes it) and scores nothing, for a choice made on validation first."""
   from anofjax import experiment
 
   wd = os.path.join(root, method, task, f"seed{seed}")
@@ -45,6 +46,9 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   # Alternatives of a baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
   config.eval.default_only = not ENTRIES[method].all_scorers
   config.lock()
+  if not evaluate:
+    experiment.fit(config, wd, progress=progress)
+    return []
   if finished_only and not os.path.exists(os.path.join(wd, "eval.json")):
     return []
   rows, stale = staleness.finished(wd, config, lambda: get_config(method, task, variant))
@@ -69,6 +73,8 @@ def _define(fv: flags.FlagValues, argv: list[str]) -> None:
                     "holds them all)", flag_values=fv)
   flags.DEFINE_string("workdir", "runs/compare", "root of the runs' workdirs", flag_values=fv)
   flags.DEFINE_bool("progress", True, "progress bars", flag_values=fv)
+  flags.DEFINE_bool("evaluate", True, "score the test split; --noevaluate fits every cell and scores nothing "
+                    "(python -m anofjax.selection --what=baselines reads their validation split)", flag_values=fv)
   flags.DEFINE_bool("finished_only", False, "train nothing: tabulate the runs that have finished (each cell "
                     "says its seed count)", flag_values=fv)
   # config_flags reads the --config.* overrides from the full argv it is given here.
@@ -102,8 +108,11 @@ def main(argv=None) -> int:
     for method in fv.methods:
       for seed in fv.seeds[:ENTRIES[method].max_seeds]:
         rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only,
-                       shared)
+                       shared, fv.evaluate)
         results += [dict(r, seed=seed, entry=method, default=(i == 0)) for i, r in enumerate(rows)]
+  if not fv.evaluate:
+    print(f"fitted {len(tasks)} task(s) x {len(fv.methods)} method(s) under {fv.workdir}; nothing scored")
+    return 0
   with open(os.path.join(fv.out, "results.json"), "w") as f:
     json.dump(results, f, indent=1)
   print(write_all(results, tasks, fv.out, fv.columns))

@@ -25,6 +25,7 @@ import numpy as np
 from absl import flags
 
 from anofjax import cli, evaluation, experiment, metrics, migrate, pool_fit, pooling, scoring, sources
+from anofjax.entries import PAPER_BASELINES
 from anofjax.methods import anofdiff
 
 READABLE = ("train", "calibration", "validation")  # what a choice may see
@@ -51,6 +52,7 @@ class Choice:
   rule: str
   floor: float = 0.01
   pools: dict | None = None
+  pick: int | None = None  # a choice of methods: the `pick` of the highest value win, no reference
 
 
 T90, T50, T30 = scoring.PAPER_TIMESTEPS, scoring.PAPER_TIMESTEPS[:6], scoring.PAPER_TIMESTEPS[:4]
@@ -91,7 +93,13 @@ BUDGET_RULE = (
     "10,000 steps, or early stopping within them, more than 0.005 ahead of that default becomes the named "
     "config variant `long` (the better of the two, the plain 10,000 steps unless early stopping is more "
     "than 0.005 ahead of it); otherwise the longer budget is not adopted.")
+# Which paper baselines get three seeds in the default-budget Table I: each fitted at the reduced
+# budget (400 steps) on the four simulated tasks of version 3, seed 0, before the default-budget runs.
+BASELINES_RULE = ("Per dataset, each figure is the mean over its runs (seeds). A method's value is the mean "
+                  "over the four simulated tasks of (AUROC + AUPRC) / 2 on validation, at the reduced budget; "
+                  "the three of the highest value win (a tie goes to the one listed first).")
 CHOICES = {
+    "baselines": Choice(candidates={m: {} for m in PAPER_BASELINES}, reference="", rule=BASELINES_RULE, pick=3),
     "score": Choice(
         candidates={name: POOL_SETTINGS[p] for name, p in SCORE_POOLS.items()},
         reference="L2 error, t = 1, 10, ..., 90", rule=RULE, pools=SCORE_POOLS),
@@ -191,6 +199,10 @@ def pooled_figures(workdir: str, pools: dict, splits: dict) -> dict:
 def rule(choice: Choice, per_dataset: dict) -> tuple[str, dict]:
   """(winner, {candidate: {"value", "eligible", "worst_auroc_gap"}}) from per_dataset
   {candidate: {dataset: {"AUROC", "AUPRC", ...}}} (module constant CHOICES says the rule in words)."""
+  if choice.pick:
+    value = {n: float(np.mean([(f["AUROC"] + f["AUPRC"]) / 2 for f in ds.values()])) for n, ds in per_dataset.items()}
+    ranked = sorted(choice.candidates, key=lambda n: -value[n])  # stable: a tie keeps the listed order
+    return ranked[:choice.pick], {n: dict(value=value[n], eligible=True, rank=ranked.index(n) + 1) for n in ranked}
   ref = per_dataset[choice.reference]
   out = {}
   for name, ds in per_dataset.items():
@@ -209,13 +221,25 @@ def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
   for wd in workdirs:
     data = _config(wd, {}).data
     splits = choice_splits(data)
-    figures = pooled_figures(wd, choice.pools, splits) if choice.pools else {
-        name: validation_figures(wd, overrides, splits) for name, overrides in choice.candidates.items()}
+    if choice.pick:  # a choice of methods: each workdir is its method's candidate
+      method = _config(wd, {}).model.method
+      if method not in choice.candidates:
+        raise ValueError(f"{wd} is a {method} workdir, not one of the candidates {list(choice.candidates)}")
+      figures = {method: validation_figures(wd, {}, splits)}
+    elif choice.pools:
+      figures = pooled_figures(wd, choice.pools, splits)
+    else:
+      figures = {name: validation_figures(wd, overrides, splits) for name, overrides in choice.candidates.items()}
     for name, fig in figures.items():
       runs.append(dict(workdir=wd, dataset=data.task, candidate=name, **fig))
       if progress:
         print(f"{wd}: {name}: validation AUROC {fig['AUROC']:.3f} AUPRC {fig['AUPRC']:.3f}", flush=True)
   datasets = list(dict.fromkeys(r["dataset"] for r in runs))
+  missing = [(c, d) for c in choice.candidates for d in datasets
+             if not any(r["candidate"] == c and r["dataset"] == d for r in runs)]
+  if missing:
+    raise ValueError(f"no run of candidate {missing[0][0]!r} on {missing[0][1]}: the rule needs every "
+                     "candidate on every dataset")
   per_dataset = {c: {d: {m: float(np.mean([r[m] for r in runs if r["candidate"] == c and r["dataset"] == d]))
                          for m in ("AUROC", "AUPRC", "F1_c", "F1_best")} | {
                              "runs": sum(r["candidate"] == c and r["dataset"] == d for r in runs)}
@@ -223,7 +247,7 @@ def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
   winner, ranked = rule(choice, per_dataset)
   return dict(what=what, rule=choice.rule, reference=choice.reference, candidates=choice.candidates,
               datasets=datasets, runs=runs, per_dataset=per_dataset, ranking=ranked, winner=winner,
-              winner_settings=choice.candidates[winner])
+              winner_settings=None if choice.pick else choice.candidates[winner])
 
 
 def test_figures(path: str, progress: bool = True) -> list[dict]:
@@ -259,7 +283,8 @@ def table(sel: dict) -> str:
   for c, per in sel["per_dataset"].items():
     rk = sel["ranking"][c]
     cells = [f"{per[d]['AUROC']:.3f} / {per[d]['AUPRC']:.3f}" for d in ds]
-    name = f"**{c}** (winner)" if c == sel["winner"] else c
+    won = c in sel["winner"] if isinstance(sel["winner"], list) else c == sel["winner"]
+    name = f"**{c}** (winner)" if won else c
     lines.append(f"| {name} | " + " | ".join(cells) + f" | {rk['value']:.4f} | {'yes' if rk['eligible'] else 'no'} |")
   return "\n".join(lines)
 
@@ -300,7 +325,7 @@ def main(argv=None) -> int:
   with open(os.path.join(fv.out, f"{fv.what}.md"), "w") as f:
     f.write(md + f"\n\nRule: {sel['rule']}\n" + (f"\nValidation AUROC per anomaly kind:\n\n{kinds}\n" if kinds else ""))
   print(md + f"\nwinner: {sel['winner']}", flush=True)
-  if fv.test:
+  if fv.test and CHOICES[fv.what].pick is None:  # a choice of methods is scored on test by its table
     for r in test_figures(path, fv.progress):
       print(f"test {r['workdir']}: AUROC {r['AUROC']:.3f} AUPRC {r['AUPRC']:.3f} F1_c {r['F1_c']:.3f}", flush=True)
   return 0

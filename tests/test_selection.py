@@ -164,3 +164,34 @@ def test_a_candidate_that_is_no_setting_is_refused(smoke_run):
   _, workdir, _ = smoke_run
   with pytest.raises(KeyError, match="eval.pooling is not a setting"):
     selection._config(workdir, {"eval.pooling": "fused"})
+
+
+def test_the_baselines_choice_ranks_the_methods_and_keeps_a_tie_in_listed_order():
+  choice = selection.Choice(candidates={"a": {}, "b": {}, "c": {}, "d": {}}, reference="", rule="", pick=2)
+  fig = lambda v: {"AUROC": v, "AUPRC": v}
+  per = {"a": {"x": fig(0.7), "y": fig(0.7)}, "b": {"x": fig(0.9), "y": fig(0.7)},
+         "c": {"x": fig(0.6), "y": fig(0.99)}, "d": {"x": fig(0.7), "y": fig(0.9)}}  # b and d tie at 0.8
+  winners, ranked = selection.rule(choice, per)
+  assert winners == ["b", "d"] and ranked["c"]["rank"] == 3 and ranked["c"]["value"] == pytest.approx(0.795)
+
+
+def test_baselines_fitted_without_a_test_score_are_ranked_on_validation(tmp_path, monkeypatch):
+  from anofjax import compare
+
+  wd = str(tmp_path / "wd")
+  compare.main([f"--out={tmp_path / 'out'}", f"--workdir={wd}", "--tasks=placement", "--methods=conv_ae,vae",
+                "--seeds=0", "--variant=smoke", "--noevaluate", "--noprogress", "--config.train.steps=20"])
+  cells = [os.path.join(wd, m, "placement", "seed0") for m in ("conv_ae", "vae")]
+  assert all(os.path.exists(os.path.join(c, "config.json")) for c in cells)
+  assert not any(os.path.exists(os.path.join(c, "eval.json")) for c in cells)  # no test window scored
+  assert not os.path.exists(tmp_path / "out" / "comparison.md")
+  monkeypatch.setitem(selection.CHOICES, "baselines", selection.Choice(
+      candidates={"conv_ae": {}, "vae": {}}, reference="", rule="test rule", pick=1))
+  sel = selection.select("baselines", cells, progress=False)
+  value = {r["candidate"]: (r["AUROC"] + r["AUPRC"]) / 2 for r in sel["runs"]}
+  assert sel["winner"] == [max(value, key=value.get)] and sel["winner_settings"] is None
+  direct = selection.validation_figures(cells[1], {}, selection.choice_splits(json_config(cells[1]).data))
+  assert sel["per_dataset"]["vae"]["placement"]["AUROC"] == pytest.approx(direct["AUROC"], abs=1e-6)
+  assert f"**{sel['winner'][0]}** (winner)" in selection.table(sel)
+  with pytest.raises(ValueError, match="no run of candidate 'vae'"):
+    selection.select("baselines", cells[:1], progress=False)
