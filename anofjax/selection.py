@@ -8,7 +8,9 @@ calibration and validation windows of each workdir's own data; the rule picks th
 figures alone. OUT/<what>.json is written (candidates, each one's validation figures per run and per
 dataset, the rule, the winner) before any test window is scored; then the winner's test figures are
 computed by the evaluation eval.json uses and added to the file. Only `test_figures` reads the test
-split, and it takes no candidates: it reads the winner from the written file.
+split, and it takes no candidates: it reads the winner from the written file. `--what=baselines` is a
+choice of methods: each workdir (`python -m anofjax.compare --noevaluate`) is its method's candidate,
+the `pick` of the highest value win, and their test figures are left to the comparison's table.
 """
 
 from __future__ import annotations
