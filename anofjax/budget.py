@@ -14,7 +14,6 @@ becomes the config variant `long`; OUT/budget.json is written before the winners
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import sys
@@ -22,7 +21,6 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-from absl import flags
 
 from anofjax import checkpoint, cli, evaluation, experiment, selection, sources
 from anofjax.data import scaling
@@ -114,15 +112,8 @@ def select(workdirs: list[str], progress: bool = True) -> dict:
       best = min(c["points"], key=lambda p: p["holdout_loss"])
       runs.append(dict(workdir=c["workdir"], dataset=c["dataset"], candidate=_early(), step=best["step"],
                        **{k: v for k, v in best.items() if k != "step"}))
-  datasets = list(dict.fromkeys(r["dataset"] for r in runs))
-  missing = [(c, d) for c in selection.BUDGETS for d in datasets
-             if not any(r["candidate"] == c and r["dataset"] == d for r in runs)]
-  if missing:
-    raise ValueError(f"no run of candidate {missing[0][0]!r} on {missing[0][1]}: the rule needs every budget "
-                     "on every dataset")
-  per_dataset = {c: {d: {m: float(np.mean([r[m] for r in runs if r["candidate"] == c and r["dataset"] == d]))
-                         for m in ("AUROC", "AUPRC", "F1_c", "F1_best", "holdout_loss", "step")}
-                     for d in datasets} for c in selection.BUDGETS}
+  datasets, per_dataset = selection.per_dataset(
+      runs, selection.BUDGETS, ("AUROC", "AUPRC", "F1_c", "F1_best", "holdout_loss", "step"))
   chosen = rule(per_dataset)
   return dict(what="budget", rule=selection.BUDGET_RULE, candidates=selection.BUDGETS, datasets=datasets,
               runs=runs, curves=curves, per_dataset=per_dataset, **chosen)
@@ -170,18 +161,10 @@ def curve_table(sel: dict) -> str:
   return "\n".join(lines)
 
 
-def _define(fv: flags.FlagValues) -> None:
-  flags.DEFINE_list("workdirs", None, "fitted workdirs or glob patterns (quote them)", flag_values=fv, required=True)
-  flags.DEFINE_string("out", "results/selection", "OUT/budget.json and OUT/budget.md", flag_values=fv)
-  flags.DEFINE_bool("test", True, "after writing the choice, the chosen runs' test figures", flag_values=fv)
-  flags.DEFINE_bool("progress", True, "progress lines", flag_values=fv)
-
-
 def main(argv=None) -> int:
   prog, argv = "python -m anofjax.budget", cli.args(argv)
-  fv = cli.parse(_define, argv, prog, __doc__)
-  workdirs = sorted({w for p in fv.workdirs for w in (glob.glob(p) or [p])})
-  sel = select(workdirs, fv.progress)
+  fv = cli.parse(lambda fv: selection.define_flags(fv, "OUT/budget.json and OUT/budget.md"), argv, prog, __doc__)
+  sel = select(selection.expand(fv.workdirs), fv.progress)
   path = os.path.join(fv.out, "budget.json")
   selection._write(path, sel)  # the choice is on disk before any test window is scored
   md = table(sel)

@@ -216,6 +216,21 @@ def rule(choice: Choice, per_dataset: dict) -> tuple[str, dict]:
   return winner, out
 
 
+def per_dataset(runs: list[dict], candidates, metrics=("AUROC", "AUPRC", "F1_c", "F1_best")) -> tuple[list, dict]:
+  """(datasets, {candidate: {dataset: {metric: mean over its runs, "runs": count}}}) of a choice's runs;
+  a candidate without a run on some dataset is a ValueError: a rule compares every one on every dataset."""
+  datasets = list(dict.fromkeys(r["dataset"] for r in runs))
+  out = {}
+  for c in candidates:
+    out[c] = {}
+    for d in datasets:
+      mine = [r for r in runs if r["candidate"] == c and r["dataset"] == d]
+      if not mine:
+        raise ValueError(f"no run of candidate {c!r} on {d}: the rule needs every candidate on every dataset")
+      out[c][d] = {m: float(np.mean([r[m] for r in mine])) for m in metrics} | {"runs": len(mine)}
+  return datasets, out
+
+
 def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
   """Every candidate of CHOICES[what] on every workdir's validation windows, and the rule's winner."""
   choice = CHOICES[what]
@@ -236,19 +251,10 @@ def select(what: str, workdirs: list[str], progress: bool = True) -> dict:
       runs.append(dict(workdir=wd, dataset=data.task, candidate=name, **fig))
       if progress:
         print(f"{wd}: {name}: validation AUROC {fig['AUROC']:.3f} AUPRC {fig['AUPRC']:.3f}", flush=True)
-  datasets = list(dict.fromkeys(r["dataset"] for r in runs))
-  missing = [(c, d) for c in choice.candidates for d in datasets
-             if not any(r["candidate"] == c and r["dataset"] == d for r in runs)]
-  if missing:
-    raise ValueError(f"no run of candidate {missing[0][0]!r} on {missing[0][1]}: the rule needs every "
-                     "candidate on every dataset")
-  per_dataset = {c: {d: {m: float(np.mean([r[m] for r in runs if r["candidate"] == c and r["dataset"] == d]))
-                         for m in ("AUROC", "AUPRC", "F1_c", "F1_best")} | {
-                             "runs": sum(r["candidate"] == c and r["dataset"] == d for r in runs)}
-                     for d in datasets} for c in choice.candidates}
-  winner, ranked = rule(choice, per_dataset)
+  datasets, per = per_dataset(runs, choice.candidates)
+  winner, ranked = rule(choice, per)
   return dict(what=what, rule=choice.rule, reference=choice.reference, candidates=choice.candidates,
-              datasets=datasets, runs=runs, per_dataset=per_dataset, ranking=ranked, winner=winner,
+              datasets=datasets, runs=runs, per_dataset=per, ranking=ranked, winner=winner,
               winner_settings=None if choice.pick else choice.candidates[winner])
 
 
@@ -307,19 +313,28 @@ def kinds_table(sel: dict) -> str:
   return "\n".join(lines)
 
 
+def define_flags(fv: flags.FlagValues, written: str) -> None:
+  """--workdirs, --out, --test, --progress of a choice's command; `written`: what OUT receives."""
+  flags.DEFINE_list("workdirs", None, "fitted workdirs or glob patterns (quote them)", flag_values=fv, required=True)
+  flags.DEFINE_string("out", "results/selection", written, flag_values=fv)
+  flags.DEFINE_bool("test", True, "after writing the choice, the chosen setting's test figures", flag_values=fv)
+  flags.DEFINE_bool("progress", True, "progress lines", flag_values=fv)
+
+
+def expand(patterns: list[str]) -> list[str]:
+  """The workdirs of --workdirs: each glob pattern's matches (a pattern matching nothing kept as given)."""
+  return sorted({w for p in patterns for w in (glob.glob(p) or [p])})
+
+
 def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_enum("what", None, list(CHOICES), "the choice to make", flag_values=fv, required=True)
-  flags.DEFINE_list("workdirs", None, "fitted workdirs or glob patterns (quote them)", flag_values=fv, required=True)
-  flags.DEFINE_string("out", "results/selection", "OUT/<what>.json and OUT/<what>.md", flag_values=fv)
-  flags.DEFINE_bool("test", True, "after writing the choice, the winner's test figures", flag_values=fv)
-  flags.DEFINE_bool("progress", True, "progress lines", flag_values=fv)
+  define_flags(fv, "OUT/<what>.json and OUT/<what>.md")
 
 
 def main(argv=None) -> int:
   prog, argv = "python -m anofjax.selection", cli.args(argv)
   fv = cli.parse(_define, argv, prog, __doc__)
-  workdirs = sorted({w for p in fv.workdirs for w in (glob.glob(p) or [p])})
-  sel = select(fv.what, workdirs, fv.progress)
+  sel = select(fv.what, expand(fv.workdirs), fv.progress)
   path = os.path.join(fv.out, f"{fv.what}.json")
   _write(path, sel)  # the choice is on disk before any test window is scored
   md = table(sel)
