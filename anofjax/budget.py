@@ -24,7 +24,12 @@ import numpy as np
 
 from anofjax import checkpoint, cli, evaluation, experiment, selection, sources
 from anofjax.data import scaling
+from anofjax.methods import anofdiff
 
+# Every candidate is scored with today's default score, whatever its config.json recorded (a workdir
+# fitted before the score was chosen records the score of its day).
+DEFAULT_SCORE = {f"eval.{k}": tuple(v) if isinstance(v, list) else v
+                 for k, v in anofdiff.SCORE_DEFAULTS.items() if k in ("timesteps", "error", "pool")}
 DRAWS = 4  # noise draws per calibration window in the held-out loss: its spread over draws is ~1 %
 
 
@@ -46,13 +51,13 @@ def holdout_loss(det, windows, key: jax.Array, batch_size: int, draws: int = DRA
 
 def curve(workdir: str, splits: dict, seed: int = 0, progress: bool = True) -> list[dict]:
   """[{step, holdout_loss, AUROC, AUPRC, F1_c, F1_best, by_kind}] for every saved step of a workdir."""
-  config = selection._config(workdir, {})
+  config = selection._config(workdir, DEFAULT_SCORE)
   cal = selection.readable(splits, "calibration")
   out = []
   for step in checkpoint.steps(workdir):
     det = experiment.restore(config, workdir, None, step)
     loss = holdout_loss(det, cal, jax.random.PRNGKey(seed), config.eval.batch_size)
-    fig = selection.validation_figures(workdir, {}, splits, step)
+    fig = selection.validation_figures(workdir, DEFAULT_SCORE, splits, step)
     out.append(dict(step=step, holdout_loss=loss, **fig))
     if progress:
       print(f"{workdir} step {step}: held-out loss {loss:.5f}, validation AUROC {fig['AUROC']:.3f} "
@@ -127,7 +132,7 @@ def test_figures(path: str, progress: bool = True) -> list[dict]:
   for r in sel["runs"]:
     if r["candidate"] not in (sel["default"], sel["long"]):
       continue
-    config = selection._config(r["workdir"], {})
+    config = selection._config(r["workdir"], DEFAULT_SCORE)
     config.eval.default_only = True
     splits = sources.load_splits(config.data, progress=False)
     det = experiment.restore(config, r["workdir"], splits, r["step"])

@@ -4,6 +4,8 @@
   task=NAME    placement, prying, socket, nut (simulated), uci_robot, ipa_unscrewing (real), csv (yours);
                fixed by the task file, so given only to get_config() directly
   smoke        tiny data and network: train + evaluate in well under a minute on a CPU (tests)
+  long         10,000 training steps instead of 3,000 (the budget choice's longer budget, docs/protocol.md):
+               about 25 minutes of training on a 2-core CPU
   ablation     AnoF-Diff only: the paper's diffusion ablation, model.diffuse="force_state_cond": force,
                state and the condition (tiled over the window) diffused together, no conditioning
   ablation_nocond  AnoF-Diff only: the ablation without the condition, model.diffuse="force_state":
@@ -14,8 +16,8 @@
                --config.model.res_blocks=1 (bench/latency.py, docs/online.md)
 
 Variants are order-free: each is a set of values, and two that set one key to different values (smoke
-and paper, paper and online, ablation and ablation_nocond) are refused. A baseline's config has no
-diffusion section. configs/socket.py:method=conv_ae,smoke is get_config("method=conv_ae,smoke", task="socket").
+and paper, long and smoke or paper, paper and online, ablation and ablation_nocond) are refused. A
+baseline's config has no diffusion section. configs/socket.py:method=conv_ae,smoke is get_config("method=conv_ae,smoke", task="socket").
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ from anofjax import methods, sim
 from anofjax.methods import anofdiff
 
 # Each variant and the methods it applies to (None: every method), in the order they are applied.
-VARIANTS = {"smoke": None, "ablation": ("anofdiff",), "ablation_nocond": ("anofdiff",), "paper": ("anofdiff",),
-            "online": ("anofdiff",)}
+VARIANTS = {"smoke": None, "long": None, "ablation": ("anofdiff",), "ablation_nocond": ("anofdiff",),
+            "paper": ("anofdiff",), "online": ("anofdiff",)}
 
 # The real datasets shipped in anofjax/datasets (anofjax/data/real.py): window length and how many
 # windows of each split (0 = every window: these sets are small, sampling would repeat windows).
@@ -122,6 +124,8 @@ def _variant(v: str, c: ml_collections.ConfigDict) -> dict[str, Any]:
     out.update({"train.steps": 300, "train.warmup_steps": 30, "train.save_every": 100, "train.log_every": 50,
                 "eval.iterative_windows": 100})
     return out
+  if v == "long":  # the longer budget the budget choice adopted (results/selection/budget.json)
+    return {"train.steps": 10000, "train.save_every": 1000}
   if v == "ablation":
     return {"model.diffuse": "force_state_cond"}
   if v == "ablation_nocond":

@@ -1,6 +1,6 @@
 """AnoF-Diff, or method=NAME, on the real ipa_unscrewing recordings of anofjax/data/real.py (grammar in
 anofjax/configs.py):
-python train.py --config configs/ipa_unscrewing.py[:smoke|ablation|ablation_nocond|method=NAME,...]
+python train.py --config configs/ipa_unscrewing.py[:smoke|long|ablation|ablation_nocond|method=NAME,...]
 """
 
 from anofjax import configs

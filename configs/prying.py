@@ -1,5 +1,5 @@
 """AnoF-Diff, or method=NAME, on the simulated prying task (grammar in anofjax/configs.py):
-python train.py --config configs/prying.py[:smoke|ablation|ablation_nocond|paper|online|method=NAME,...]
+python train.py --config configs/prying.py[:smoke|long|ablation|ablation_nocond|paper|online|method=NAME,...]
 """
 
 from anofjax import configs

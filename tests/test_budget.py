@@ -59,7 +59,7 @@ def test_every_saved_step_is_scored_and_early_stopping_takes_the_lowest_held_out
   assert [p["step"] for p in points] == [100, 200]
   assert points[0]["AUROC"] != points[1]["AUROC"]  # step 100 is restored, not the newest again
   splits = selection.choice_splits(cfg.data)
-  newest = selection.validation_figures(workdir, {}, splits)
+  newest = selection.validation_figures(workdir, budget.DEFAULT_SCORE, splits)
   last = next(r for r in sel["runs"] if r["candidate"] == "200")
   assert last["step"] == 200 and last["AUROC"] == pytest.approx(newest["AUROC"], abs=1e-6)
   early = next(r for r in sel["runs"] if r["candidate"] == "early")
@@ -86,3 +86,14 @@ def test_the_held_out_loss_is_fixed_by_its_key_and_is_the_objective_over_every_w
   scaled = scaling.apply_windows(det.params["scaler"], {k: jnp.asarray(v) for k, v in cal.roles().items()})
   direct = float(det.model.loss(det.params["net"], scaled, jax.random.fold_in(jax.random.fold_in(key, 0), 0)))
   assert budget.holdout_loss(det, cal, key, batch_size=40, draws=1) == pytest.approx(direct, rel=1e-5)
+
+
+def test_every_run_is_scored_with_the_default_score_whatever_its_config_recorded(smoke_run, monkeypatch):
+  cfg, workdir, _ = smoke_run
+  splits = selection.choice_splits(cfg.data)
+  l2 = dict(budget.DEFAULT_SCORE, **{"eval.error": "norm"})  # the score a workdir fitted before the choice records
+  monkeypatch.setattr(budget, "DEFAULT_SCORE", l2)
+  point = budget.curve(workdir, splits, progress=False)[-1]
+  assert point["AUROC"] == pytest.approx(selection.validation_figures(workdir, l2, splits)["AUROC"], abs=1e-6)
+  squared = selection.validation_figures(workdir, dict(l2, **{"eval.error": "squared"}), splits)
+  assert point["AUROC"] != pytest.approx(squared["AUROC"], abs=1e-6)

@@ -79,6 +79,9 @@ def test_variants_compose_and_the_ablation_diffuses_every_channel():
   assert configs.get_config(task="socket").model.diffuse == "force"
   assert configs.get_config("online", task="socket").model.down_dims == (16, 32)
   assert configs.get_config("paper", task="socket").model.down_dims == (256, 512, 1024)
+  long = configs.get_config("long,ablation", task="socket")  # the budget choice's longer budget, any method
+  assert long.train.steps == 10000 and long.model.diffuse == "force_state_cond"
+  assert configs.get_config("method=conv_ae,long", task="nut").train.steps == 10000
 
 
 def test_smoke_and_paper_are_refused_in_either_order_and_smoke_online_is_order_free():
@@ -105,7 +108,8 @@ def test_every_set_of_variants_gives_one_config_in_every_order_or_is_refused_for
       assert len(got) == 1, subset  # refused in every order, or one config
       if got == {"refused"} and not any(set(r) < set(subset) for r in refused):
         refused.add(subset)
-  assert refused == {("smoke", "paper"), ("ablation", "ablation_nocond"), ("paper", "online")}
+  assert refused == {("smoke", "paper"), ("smoke", "long"), ("long", "paper"), ("ablation", "ablation_nocond"),
+                     ("paper", "online")}
 
 
 @pytest.mark.parametrize("arg, says", [
