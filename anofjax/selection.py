@@ -286,14 +286,16 @@ def _write(path: str, obj: dict) -> None:
 def table(sel: dict) -> str:
   """Markdown: candidates x datasets (validation AUROC / AUPRC), the rule's value and eligibility."""
   ds = sel["datasets"]
-  lines = ["| candidate | " + " | ".join(f"{d} AUROC / AUPRC" for d in ds) + " | value | eligible |",
+  pick = isinstance(sel["winner"], list)  # a choice of methods ranks them; eligibility is the others' floor
+  lines = ["| candidate | " + " | ".join(f"{d} AUROC / AUPRC" for d in ds) + f" | value | {'rank' if pick else 'eligible'} |",
            "|" + "---|" * (len(ds) + 3)]
   for c, per in sel["per_dataset"].items():
     rk = sel["ranking"][c]
     cells = [f"{per[d]['AUROC']:.3f} / {per[d]['AUPRC']:.3f}" for d in ds]
     won = c in sel["winner"] if isinstance(sel["winner"], list) else c == sel["winner"]
     name = f"**{c}** (winner)" if won else c
-    lines.append(f"| {name} | " + " | ".join(cells) + f" | {rk['value']:.4f} | {'yes' if rk['eligible'] else 'no'} |")
+    last = rk["rank"] if pick else "yes" if rk["eligible"] else "no"
+    lines.append(f"| {name} | " + " | ".join(cells) + f" | {rk['value']:.4f} | {last} |")
   return "\n".join(lines)
 
 

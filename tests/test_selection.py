@@ -192,6 +192,8 @@ def test_baselines_fitted_without_a_test_score_are_ranked_on_validation(tmp_path
   assert sel["winner"] == [max(value, key=value.get)] and sel["winner_settings"] is None
   direct = selection.validation_figures(cells[1], {}, selection.choice_splits(json_config(cells[1]).data))
   assert sel["per_dataset"]["vae"]["placement"]["AUROC"] == pytest.approx(direct["AUROC"], abs=1e-6)
-  assert f"**{sel['winner'][0]}** (winner)" in selection.table(sel)
+  table = selection.table(sel).splitlines()
+  assert table[0].endswith("| value | rank |") and any(f"**{sel['winner'][0]}** (winner)" in t and t.endswith("| 1 |")
+                                                      for t in table)
   with pytest.raises(ValueError, match="no run of candidate 'vae'"):
     selection.select("baselines", cells[:1], progress=False)
