@@ -5,7 +5,12 @@ python -m anofjax.compare --out=results [--tasks=socket,nut] [--methods=conv_ae,
 
 Every cell is fitted and evaluated by the same `train_and_evaluate` in WORKDIR/<method>/<task>/seed<s>;
 a finished one is reused if it was fitted with the same config on the same data (staleness.py: a
-workdir whose data files have since been replaced is refused, naming them). The rows are aggregated
+workdir whose data files have since been replaced is refused, naming them). OUT/results.json is
+rewritten after every cell, each row tagged with its cell's key (`cell_key`: the defining config, the
+eval settings its rows depend on, the data's fingerprint), and a cell whose key is in the OUT/results.json
+of an earlier run is taken from there: a run stopped anywhere resumes with the same command, even on a
+machine without the workdirs. Cells run seed by seed (every method and task of the first seed, then
+the next), so a stopped run leaves whole tables of fewer seeds. The rows are aggregated
 to mean ± std over seeds and written (report.py) as `comparison.md` / `.csv`, one row per method (its
 default scorer), the best mean of each column in bold, and `variants.md` / `.csv`: AnoF-Diff's other
 scorers and the ablations. `--config.*` overrides the data, train and eval settings of every run. The
@@ -15,6 +20,7 @@ speed table (Table III: `speed.json` / `speed.md`) times the same workdirs:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -39,13 +45,7 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   from anofjax import experiment
 
   wd = os.path.join(root, method, task, f"seed{seed}")
-  config = get_config(method, task, variant, overrides, shared)
-  config.unlock()
-  config.train.seed = seed
-  config.eval.seed = seed
-  # Alternatives of a baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
-  config.eval.default_only = not ENTRIES[method].all_scorers
-  config.lock()
+  config = _cell_config(method, task, seed, variant, overrides, shared)
   if not evaluate:
     experiment.fit(config, wd, progress=progress)
     return []
@@ -63,11 +63,61 @@ def run_one(method: str, task: str, seed: int, variant: str, root: str, progress
   return experiment.train_and_evaluate(config, wd, progress=progress)["rows"]
 
 
+def cell_key(config: ml_collections.ConfigDict, fingerprints: dict | None = None) -> str:
+  """SHA-256 of what decides a cell's eval rows: its defining config (less where the data lie), the eval
+  settings its rows depend on (evaluation.row_settings) and the fingerprint of the data it reads
+  (`fingerprints`: a cache of them by data section, as the files are hashed)."""
+  from anofjax import evaluation, sources
+  from anofjax import train as train_lib
+
+  defining = train_lib.defining_config(config)
+  fingerprints = {} if fingerprints is None else fingerprints
+  section = json.dumps(defining["data"], sort_keys=True)
+  if section not in fingerprints:
+    fingerprints[section] = {k: v for k, v in sources.fingerprint(config.data).items() if k != "root"}
+  data = fingerprints[section]
+  defining["data"] = {k: v for k, v in defining["data"].items() if k != "root"}
+  what = dict(defining=defining, eval=evaluation.row_settings(json.loads(config.to_json())), data=data)
+  return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
+def _cell_config(method: str, task: str, seed: int, variant: str, overrides, shared) -> ml_collections.ConfigDict:
+  config = get_config(method, task, variant, overrides, shared)
+  config.unlock()
+  config.train.seed = seed
+  config.eval.seed = seed
+  # Alternatives of a baseline (e.g. ImDiffusion's, each a full reverse chain) would only cost time here.
+  config.eval.default_only = not ENTRIES[method].all_scorers
+  config.lock()
+  return config
+
+
+def _stored(path: str) -> dict:
+  """{cell key: rows} of an earlier run's results.json (rows without a key, from before keys, are not reused)."""
+  if not os.path.exists(path):
+    return {}
+  with open(path) as f:
+    rows = json.load(f)
+  cells = {}
+  for r in rows if isinstance(rows, list) else []:
+    if r.get("cell"):
+      cells.setdefault(r["cell"], []).append(r)
+  return cells
+
+
+def _write_json(path: str, rows: list[dict]) -> None:
+  with open(path + ".tmp", "w") as f:
+    json.dump(rows, f, indent=1)
+  os.replace(path + ".tmp", path)  # atomic: a run killed while writing leaves the previous file
+
+
 def _define(fv: flags.FlagValues, argv: list[str]) -> None:
   flags.DEFINE_string("out", None, "where the tables go", required=True, flag_values=fv)
   flags.DEFINE_list("tasks", list(TASKS), f"comma-separated, of {TASKS + REAL_TASKS}", flag_values=fv)
   flags.DEFINE_list("methods", list(METHODS), f"comma-separated, of {METHODS}", flag_values=fv)
   cli.define_int_list("seeds", [0, 1, 2], "comma-separated seeds", fv, lower_bound=0)
+  flags.DEFINE_list("single_seed", [], "methods that run the first of --seeds only (each table row says its "
+                    "seed count)", flag_values=fv)
   flags.DEFINE_string("variant", "", "config variant of every run, e.g. smoke", flag_values=fv)
   flags.DEFINE_list("columns", list(METRICS), f"comparison.md's metrics, of {ALL_METRICS} (comparison.csv "
                     "holds them all)", flag_values=fv)
@@ -75,8 +125,8 @@ def _define(fv: flags.FlagValues, argv: list[str]) -> None:
   flags.DEFINE_bool("progress", True, "progress bars", flag_values=fv)
   flags.DEFINE_bool("evaluate", True, "score the test split; --noevaluate fits every cell and scores nothing "
                     "(python -m anofjax.selection --what=baselines reads their validation split)", flag_values=fv)
-  flags.DEFINE_bool("finished_only", False, "train nothing: tabulate the runs that have finished (each cell "
-                    "says its seed count)", flag_values=fv)
+  flags.DEFINE_bool("finished_only", False, "train nothing: tabulate the runs that have finished and the "
+                    "cells OUT/results.json holds (each cell says its seed count)", flag_values=fv)
   # config_flags reads the --config.* overrides from the full argv it is given here.
   config_flags.DEFINE_config_file("config", DEFAULT_CONFIG, "a data config whose data, train, eval and "
                                   "parallel sections every run takes, e.g. configs/csv.py (its task is the "
@@ -88,9 +138,9 @@ def main(argv=None) -> int:
   prog, argv = "python -m anofjax.compare", cli.args(argv)
   fv = cli.parse(lambda fv: _define(fv, [prog] + argv), argv, prog, __doc__)
   for name, values, allowed in (("tasks", fv.tasks, TASKS + REAL_TASKS), ("methods", fv.methods, METHODS),
-                                ("columns", fv.columns, ALL_METRICS)):
+                                ("single_seed", fv.single_seed, METHODS), ("columns", fv.columns, ALL_METRICS)):
     unknown = [v for v in values if v not in allowed]
-    if unknown or not values:
+    if unknown or (not values and name != "single_seed"):
       cli.usage_error(prog, f"--{name}: unknown {unknown or 'empty list'}; choose from {allowed}")
   overrides = config_flags.get_override_values(fv["config"])
   outside = sorted(k for k in overrides if k.split(".")[0] not in SHARED)
@@ -103,18 +153,29 @@ def main(argv=None) -> int:
       cli.usage_error(prog, "give --config (its task is the one task) or --tasks, not both")
     shared, tasks = fv.config, [fv.config.data.task]
   os.makedirs(fv.out, exist_ok=True)
-  results = []
-  for task in tasks:
-    for method in fv.methods:
-      for seed in fv.seeds[:ENTRIES[method].max_seeds]:
-        rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only,
-                       shared, fv.evaluate)
-        results += [dict(r, seed=seed, entry=method, default=(i == 0)) for i, r in enumerate(rows)]
+  path = os.path.join(fv.out, "results.json")
+  stored = _stored(path) if fv.evaluate else {}
+  seeds = lambda m: fv.seeds[:1] if m in fv.single_seed else fv.seeds[:ENTRIES[m].max_seeds]
+  cells = [(seed, task, method) for seed in fv.seeds for task in tasks for method in fv.methods
+           if seed in seeds(method)]
+  cache = {}
+  keys = {c: cell_key(_cell_config(c[2], c[1], c[0], fv.variant, overrides, shared), cache) for c in cells}
+  done = {}
+  for cell in cells:
+    seed, task, method = cell
+    if keys[cell] in stored:
+      print(f"{method}/{task}/seed{seed}: taken from {path} (same key)", flush=True)
+      done[cell] = stored[keys[cell]]
+    else:
+      rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only,
+                     shared, fv.evaluate)
+      done[cell] = [dict(r, seed=seed, entry=method, default=(i == 0), cell=keys[cell]) for i, r in enumerate(rows)]
+    if fv.evaluate:  # this run's cells so far, and the earlier run's rows of those still to come
+      _write_json(path, [r for c in cells for r in done.get(c, stored.get(keys[c], []))])
   if not fv.evaluate:
     print(f"fitted {len(tasks)} task(s) x {len(fv.methods)} method(s) under {fv.workdir}; nothing scored")
     return 0
-  with open(os.path.join(fv.out, "results.json"), "w") as f:
-    json.dump(results, f, indent=1)
+  results = [r for c in cells for r in done[c]]
   print(write_all(results, tasks, fv.out, fv.columns))
   return 0
 

@@ -102,9 +102,51 @@ def test_comparison_command_writes_tables_with_mean_and_std(tmp_path, monkeypatc
   saved = json.load(open(f"{cell}/config.json"))
   del saved["eval"]["error"], saved["eval"]["iterative_windows"]
   json.dump(saved, open(f"{cell}/config.json", "w"))
-  compare.main(again + ["--finished_only", "--config.eval.error=squared"])
+  elsewhere = ["--out", str(tmp_path / "elsewhere")] + again[2:]  # no results.json of these cells there
+  compare.main(elsewhere + ["--finished_only", "--config.eval.error=squared"])
   assert "other eval settings (eval.error: norm -> squared; eval.iterative_windows: 100 -> 16)" in \
       capsys.readouterr().err
+
+
+def test_a_stopped_comparison_resumes_from_its_results_without_the_workdirs(tmp_path, monkeypatch, capsys):
+  monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  out, wd = str(tmp_path / "out"), str(tmp_path / "wd")
+  args = ["--out", out, "--workdir", wd, "--tasks=placement", "--methods=iforest_stats,knn_stats", "--seeds=0,1",
+          "--single_seed=knn_stats", "--variant=smoke", "--noprogress", "--config.data.n_test=200",
+          "--config.data.n_calibration=200"]
+  real, calls = compare.run_one, []
+
+  def stop_at_second(*a, **k):
+    calls.append(a[:3])
+    if len(calls) == 2:
+      raise KeyboardInterrupt
+    return real(*a, **k)
+
+  monkeypatch.setattr(compare, "run_one", stop_at_second)
+  with pytest.raises(KeyboardInterrupt):
+    compare.main(args)
+  first = json.load(open(f"{out}/results.json"))  # written after the first cell, before the stop
+  assert {(r["entry"], r["seed"]) for r in first} == {("iforest_stats", 0)}
+  monkeypatch.setattr(compare, "run_one", real)
+  compare.main(args)
+  rows = json.load(open(f"{out}/results.json"))
+  # seed by seed; knn_stats runs the first seed only
+  assert [(r["entry"], r["seed"]) for r in rows] == [("iforest_stats", 0), ("knn_stats", 0), ("iforest_stats", 1)]
+  assert rows[0] == first[0] and len({r["cell"] for r in rows}) == 3
+  assert "taken from" in capsys.readouterr().out
+  # without the workdirs: every cell from results.json, nothing fitted
+  import shutil
+  shutil.rmtree(wd)
+  table = open(f"{out}/comparison.md").read()
+  compare.main(args)
+  assert not os.path.exists(wd) and json.load(open(f"{out}/results.json")) == rows
+  assert open(f"{out}/comparison.md").read() == table
+  # another setting their rows depend on: another key, fitted and scored again
+  compare.main(args + ["--config.eval.k_std=1.0"])
+  again = json.load(open(f"{out}/results.json"))
+  assert os.path.exists(f"{wd}/iforest_stats/placement/seed1/eval.json")
+  assert {r["cell"] for r in again}.isdisjoint({r["cell"] for r in rows})
+  assert [r["AUROC"] for r in again] == [r["AUROC"] for r in rows] and again[0]["F1_c"] != rows[0]["F1_c"]
 
 
 def test_the_two_ablations_are_entries_named_by_what_they_diffuse(tmp_path):
