@@ -22,6 +22,10 @@ out [4, S] (score, ready, alarm, statistic). Its zip is of format "anofjax-iree-
 and initial fill), `streams`, `length`, `dims`, `rule`, `threshold` (the rule's level) and `rolling_k`.
 robot_scorer.load_stream runs it.
 
+The U-Net's convolutions are exported as matmuls (conv="matmul": unet.convolutions_as_matmuls, the same
+function to float rounding), which IREE's CPU backend runs about 3x faster than its own convolutions
+here; conv="xla" keeps lax.conv_general_dilated (meta "conv" says which).
+
 A module compiled for cpu="host" runs on CPUs with this machine's instruction set extensions; for a
 robot computer of another CPU give its LLVM CPU name (e.g. cpu="x86-64-v3", or "generic"). Before the
 file is written, a module that can run here is checked to score as the export does on random windows.
@@ -32,6 +36,7 @@ this module does not.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import json
 import math
@@ -43,7 +48,7 @@ import jax
 import numpy as np
 from absl import flags
 
-from anofjax import cli, config_validation, export
+from anofjax import cli, config_validation, export, unet
 
 FORMAT = "anofjax-iree-v1"
 STREAM_FORMAT = "anofjax-iree-stream-v1"
@@ -52,6 +57,7 @@ STREAM_INPUTS = ("force", "state", "cond", "active", "key", "i")
 OUT_ROWS = ("score", "ready", "alarm", "statistic")
 BACKENDS = ("llvm-cpu", "cuda")
 INPUTS = ("force", "state", "cond", "key")
+CONVS = ("matmul", "xla")
 INSTALL = 'pip install -e ".[deploy]" (iree-base-compiler, iree-base-runtime)'
 # The compiled module must score as the export within this (float32 reassociation; measured ~1e-7).
 CHECK_RTOL, CHECK_ATOL = 1e-4, 1e-6
@@ -111,6 +117,14 @@ def compile_args(backend: str, cpu: str) -> list[str]:
   return [f"--iree-llvmcpu-target-cpu={cpu}"] if backend == "llvm-cpu" else []
 
 
+def traced(conv: str):
+  """The context an export for IREE is traced in: the U-Net's convolutions as matmuls ("matmul") or
+  XLA's ("xla")."""
+  if conv not in CONVS:
+    raise ValueError(f"conv {conv!r} is not one of {CONVS}")
+  return unet.convolutions_as_matmuls() if conv == "matmul" else contextlib.nullcontext()
+
+
 def _check(exp, vmfb: bytes, function: str, sig: dict, where: str) -> float:
   """Max |IREE - JAX| of the compiled module's scores on random windows [B, ...] and one key; a
   ValueError when they differ by more than CHECK_RTOL / CHECK_ATOL."""
@@ -127,7 +141,8 @@ def _check(exp, vmfb: bytes, function: str, sig: dict, where: str) -> float:
 
 
 def _compile(mlir: str, backend: str, cpu: str, extra_args, where: str, out_path: str) -> tuple[bytes, dict]:
-  """(vmfb, meta fields: module, function, iree_target, iree_version, vmfb_sha256) of a StableHLO module's
+  """(vmfb, meta fields: module, function, convolutions (how many the StableHLO holds), iree_target,
+  iree_version, vmfb_sha256) of a StableHLO module's
   text compiled by IREE; a RuntimeError naming `where` and out_path (not written) if IREE refuses it."""
   compiler = _iree_compiler()
   args = compile_args(backend, cpu)
@@ -139,7 +154,7 @@ def _compile(mlir: str, backend: str, cpu: str, extra_args, where: str, out_path
     flags = " ".join(args + list(extra_args))
     raise RuntimeError(f"{where}: IREE {_version('iree-base-compiler', compiler)} could not compile its "
                        f"StableHLO for {backend} ({flags}); {out_path} not written: {e}") from e
-  return vmfb, dict(module=module, function=function,
+  return vmfb, dict(module=module, function=function, convolutions=mlir.count("stablehlo.convolution"),
                     iree_target={"backend": backend, "cpu": cpu if backend == "llvm-cpu" else None,
                                  "extra_args": list(extra_args)},
                     iree_version=_version("iree-base-compiler", compiler), vmfb_sha256=export._sha256(vmfb))
@@ -159,12 +174,13 @@ def _write(out_path: str, info: dict, vmfb: bytes) -> dict:
 
 
 def compile_scorer(exported_path: str, out_path: str, backend: str = "llvm-cpu", cpu: str = "host",
-                   extra_args: tuple[str, ...] = ()) -> dict:
+                   extra_args: tuple[str, ...] = (), conv: str | None = None) -> dict:
   """Compile the verified export at exported_path (export.read's checks) for `backend` and write the
   anofjax-iree-v1 zip to out_path; returns its meta.
 
   backend: "llvm-cpu" (cpu: the LLVM CPU name, "host" = this machine's) or "cuda". A module that runs
-  here (llvm-cpu for cpu "host" or "generic") is checked against the export first (`_check`)."""
+  here (llvm-cpu for cpu "host" or "generic") is checked against the export first (`_check`). conv: how
+  the export's convolutions were traced (`traced`), recorded in the meta when known."""
   _iree_compiler()
   compile_args(backend, cpu)
   exp, meta = export.read(exported_path)
@@ -175,21 +191,25 @@ def compile_scorer(exported_path: str, out_path: str, backend: str = "llvm-cpu",
   sig = signature(exp)
   info = {k: v for k, v in meta.items() if k not in ("format", "sha256")}
   info.update(sig, **compiled, format=FORMAT, source_format=meta["format"])
+  if conv is not None:
+    info["conv"] = conv
   if _checkable(backend, cpu):
     info["iree_check_max_abs_diff"] = _check(exp, vmfb, compiled["function"], sig, f"{out_path} from {exported_path}")
   return _write(out_path, info, vmfb)
 
 
 def export_workdir(workdir: str, out_path: str, streams: int = 1, backend: str = "llvm-cpu", cpu: str = "host",
-                   **score_settings) -> dict:
-  """export.export_workdir (its checks: calibrated threshold for these score settings, a JAX method)
-  into a temporary file, compiled by compile_scorer to out_path; returns its meta."""
+                   conv: str = "matmul", **score_settings) -> dict:
+  """export.export_workdir (its checks: calibrated threshold for these score settings, a JAX method),
+  traced with `conv`'s convolutions into a temporary file, compiled by compile_scorer to out_path;
+  returns its meta."""
   _iree_compiler()  # before the export's minutes: a missing extra says so at once
   compile_args(backend, cpu)
   with tempfile.TemporaryDirectory() as tmp:
     path = os.path.join(tmp, "scorer.anofjax")
-    export.export_workdir(workdir, path, streams, **score_settings)
-    return compile_scorer(path, out_path, backend, cpu)
+    with traced(conv):
+      export.export_workdir(workdir, path, streams, **score_settings)
+    return compile_scorer(path, out_path, backend, cpu, conv=conv)
 
 
 def stream_rule(workdir: str, det, rule=None):
@@ -308,7 +328,7 @@ def _check_stream(exp, vmfb: bytes, function: str, leaves: list, length: int, ro
 
 def compile_stream(workdir: str, out_path: str, streams: int = 1, rolling_k: int | None = None, rule=None,
                    backend: str = "llvm-cpu", cpu: str = "host", extra_args: tuple[str, ...] = (),
-                   **score_settings) -> dict:
+                   conv: str = "matmul", **score_settings) -> dict:
   """Compile the workdir's streaming step (online.step_fn: push, score the newest window, the alarm rule)
   for S streams with its params and rule baked in, and write the anofjax-iree-stream-v1 zip (robot_scorer
   .load_stream runs it) to out_path; returns its meta.
@@ -344,21 +364,24 @@ def compile_stream(workdir: str, out_path: str, streams: int = 1, rolling_k: int
               timesteps=list(d.score_settings.get("timesteps", [])), score=d.score_settings,
               method=d.recipe["method"], step=d.step, scaler=scaling.to_json(d.params["scaler"]))
   return compile_step(fn, d.params, alarm_rule, streams, d.length, d.dims, out_path, rolling_k, backend, cpu,
-                      extra_args, meta, where=workdir)
+                      extra_args, meta, where=workdir, conv=conv)
 
 
 def compile_step(score_fn, params, rule, streams: int, length: int, dims: dict, out_path: str,
                  rolling_k: int | None = None, backend: str = "llvm-cpu", cpu: str = "host",
-                 extra_args: tuple[str, ...] = (), meta: dict | None = None, where: str = "compile_step") -> dict:
-  """`export_stream` of any raw-window scorer (a rolling-K term function with rolling_k), compiled by
+                 extra_args: tuple[str, ...] = (), meta: dict | None = None, where: str = "compile_step",
+                 conv: str = "matmul") -> dict:
+  """`export_stream` of any raw-window scorer (a rolling-K term function with rolling_k), traced with
+  `conv`'s convolutions, compiled by
   IREE and written as the anofjax-iree-stream-v1 zip to out_path with `meta` (what the robot side needs
   beside the module: scaling, score settings, ...) added; returns its meta. compile_stream calls it
   with a workdir's scorer; bench/deploy.py with a random network."""
-  exp, leaves = export_stream(score_fn, params, rule, streams, length, dims, rolling_k)
+  with traced(conv):
+    exp, leaves = export_stream(score_fn, params, rule, streams, length, dims, rolling_k)
   vmfb, compiled = _compile(exp.mlir_module(), backend, cpu, extra_args, where, out_path)
   info = dict(meta or {}, **stream_signature(exp, leaves), **compiled, format=STREAM_FORMAT, kind="stream",
               streams=streams, length=length, dims=dict(dims), state=leaves, out_rows=list(OUT_ROWS),
-              rolling_k=rolling_k, rule=rule.to_dict(), threshold=float(rule.level))
+              rolling_k=rolling_k, rule=rule.to_dict(), threshold=float(rule.level), conv=conv)
   if _checkable(backend, cpu):
     info["iree_check_max_abs_diff"] = _check_stream(exp, vmfb, compiled["function"], leaves, length, rolling_k,
                                                     f"{out_path} from {where}")
@@ -373,6 +396,8 @@ def _define(fv: flags.FlagValues) -> None:
                     "instead of the batched scorer", flag_values=fv)
   flags.DEFINE_integer("rolling_k", None, "with --stream: rolling-K, one noise level per sample (K = the score's "
                        "number of timesteps)", lower_bound=1, flag_values=fv)
+  flags.DEFINE_enum("conv", "matmul", CONVS, "the U-Net's convolutions in the module: as matmuls (IREE runs them "
+                    "faster) or XLA's", flag_values=fv)
   flags.DEFINE_string("alarm_rule", None, "with --stream: the alarm rule of online.json's alarm_rules of this kind "
                       "(e.g. cusum) instead of its threshold", flag_values=fv)
 
@@ -381,11 +406,12 @@ def main(argv=None) -> None:
   fv = cli.parse(_define, argv, "python -m anofjax.deploy", __doc__)
   settings = config_validation.score_settings(fv)
   if fv.stream:
-    meta = compile_stream(fv.workdir, fv.out, fv.streams, fv.rolling_k, fv.alarm_rule, cpu=fv.cpu, **settings)
+    meta = compile_stream(fv.workdir, fv.out, fv.streams, fv.rolling_k, fv.alarm_rule, cpu=fv.cpu, conv=fv.conv,
+                          **settings)
   elif fv.rolling_k is not None or fv.alarm_rule is not None:
     raise ValueError("--rolling_k and --alarm_rule are settings of the streaming step: add --stream")
   else:
-    meta = export_workdir(fv.workdir, fv.out, fv.streams, cpu=fv.cpu, **settings)
+    meta = export_workdir(fv.workdir, fv.out, fv.streams, cpu=fv.cpu, conv=fv.conv, **settings)
   print(json.dumps({k: v for k, v in meta.items() if k != "scaler"}))
 
 

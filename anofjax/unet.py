@@ -8,7 +8,10 @@ residual blocks and stride-2 convolutions; decoder: transposed convolutions and 
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
+import math
 from typing import Sequence
 
 import flax.linen as nn
@@ -24,6 +27,50 @@ class UNetConfig:
   groups: int = 8
   time_embed_dim: int = 64
   res_blocks: int = 2  # residual blocks per encoder level, in the middle and per decoder level
+
+
+# The convolution the U-Net's nn.Conv layers trace with: None = lax.conv_general_dilated (XLA's own).
+_CONV = contextvars.ContextVar("anofjax_unet_conv", default=None)
+
+
+def conv1d_matmul(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None, dimension_numbers=None,
+                  feature_group_count=1, batch_group_count=1, precision=None, preferred_element_type=None):
+  """lax.conv_general_dilated of a channels-last 1-D convolution (lhs [N, L, Cin], rhs [k, Cin, Cout];
+  padding "SAME", "VALID" or ((lo, hi),); any stride, no dilation or groups) as one matmul of the k
+  shifted inputs side by side (im2col): [N * L_out, k * Cin] @ [k * Cin, Cout] -> [N, L_out, Cout]."""
+  dilated = any(d != 1 for d in (lhs_dilation or ()) + (rhs_dilation or ()))
+  if lhs.ndim != 3 or dilated or feature_group_count != 1 or batch_group_count != 1:
+    raise ValueError("conv1d_matmul: a 1-D convolution without dilation or groups only")
+  k, cin, cout = rhs.shape
+  (s,), n, length = window_strides, lhs.shape[0], lhs.shape[1]
+  if padding == "SAME":
+    total = max((math.ceil(length / s) - 1) * s + k - length, 0)
+    pads = (total // 2, total - total // 2)
+  else:
+    pads = (0, 0) if padding == "VALID" else tuple(padding[0])
+  x = jnp.pad(lhs, ((0, 0), pads, (0, 0)))
+  out_len = (x.shape[1] - k) // s + 1
+  cols = jnp.concatenate([x[:, j:j + s * (out_len - 1) + 1:s] for j in range(k)], axis=-1)  # [N, L_out, k * Cin]
+  y = jnp.dot(cols.reshape(n * out_len, k * cin), rhs.reshape(k * cin, cout), precision=precision,
+              preferred_element_type=preferred_element_type)
+  return y.reshape(n, out_len, cout)
+
+
+@contextlib.contextmanager
+def convolutions_as_matmuls():
+  """Within it, a U-Net traced (init, apply, a jitted or exported scorer) runs its convolutions as
+  conv1d_matmul: the same function to float rounding, which IREE's CPU backend compiles to its matmul
+  kernels, about 3x faster than its convolutions here (anofjax/deploy.py; docs/performance.md). A function
+  jitted before keeps the form it was traced with."""
+  token = _CONV.set(conv1d_matmul)
+  try:
+    yield
+  finally:
+    _CONV.reset(token)
+
+
+def _conv(features: int, kernel: int, **kw) -> nn.Conv:
+  return nn.Conv(features, (kernel,), conv_general_dilated=_CONV.get(), **kw)
 
 
 def mish(x: jnp.ndarray) -> jnp.ndarray:
@@ -90,7 +137,7 @@ class ConvBlock(nn.Module):
 
   @nn.compact
   def __call__(self, x):
-    x = nn.Conv(self.features, (self.kernel_size,), padding="SAME")(x)
+    x = _conv(self.features, self.kernel_size, padding="SAME")(x)
     x = GroupNorm(num_groups=min(self.groups, self.features))(x)
     return mish(x)
 
@@ -109,7 +156,7 @@ class ResBlock(nn.Module):
     scale, shift = jnp.split(film, 2, axis=-1)
     h = h * (1.0 + scale) + shift
     h = ConvBlock(self.features, self.kernel_size, self.groups)(h)
-    skip = x if x.shape[-1] == self.features else nn.Conv(self.features, (1,))(x)
+    skip = x if x.shape[-1] == self.features else _conv(self.features, 1)(x)
     return h + skip
 
 
@@ -141,7 +188,7 @@ class UNet1D(nn.Module):
         h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
       skips.append(h)
       if i < len(c.down_dims) - 1:
-        h = nn.Conv(dim, (3,), strides=(2,), padding=((1, 1),))(h)
+        h = _conv(dim, 3, strides=(2,), padding=((1, 1),))(h)
     for _ in range(c.res_blocks):
       h = ResBlock(c.down_dims[-1], c.kernel_size, c.groups)(h, g)
     for i, dim in reversed(list(enumerate(c.down_dims[:-1]))):
@@ -150,7 +197,7 @@ class UNet1D(nn.Module):
       for _ in range(c.res_blocks):
         h = ResBlock(dim, c.kernel_size, c.groups)(h, g)
     h = ConvBlock(c.down_dims[0], c.kernel_size, c.groups)(h)
-    return nn.Conv(c.out_channels, (1,))(h)
+    return _conv(c.out_channels, 1)(h)
 
 
 def init_params(config: UNetConfig, key: jax.Array, length: int, context_dim: int, cond_dim: int):

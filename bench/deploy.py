@@ -1,9 +1,10 @@
-"""The scorer without JAX against the JAX one: batched scoring by the Detector's jitted scorer and by the
-IREE module of the same weights (anofjax/deploy.py, run by anofjax/robot_scorer.py), in one run on one
-machine.
+"""The scorer without JAX against the JAX one: batched scoring by the Detector's jitted scorer, by the
+IREE module of the same weights (anofjax/deploy.py, run by anofjax/robot_scorer.py) and by torch.compile
+of the same network (bench/torch_reference.py), in one run on one machine.
 
 python bench/deploy.py [--workdir W | --size default] [--batches 1 32 256] [--config.eval.timesteps='(1,10,20,30)']
-                       [--drivers local-task local-sync] [--reps 10] [--out results/bench/deploy-cpu.json]
+                       [--drivers local-task local-sync] [--torch_modes default max-autotune] [--reps 10]
+                       [--out results/bench/deploy-cpu.json]
 
 Without --workdir the model is AnoF-Diff's U-Net with random weights on the simulated tasks' channels
 (bench/_util.py). For each batch size B the scorer is exported for B windows and compiled by IREE for
@@ -11,8 +12,12 @@ this CPU (cpu=host); the IREE time is robot_scorer's call (input checks, float32
 the host's NaN guard), the JAX time the jitted raw-window scorer's call (its params passed, as the
 Detector calls it). Median seconds per call; the scores of both on the same windows and key are
 compared (max abs difference in each row). An IREE row's compile_s is deploy.compile_scorer's: the IREE
-compile and its check against the export (an XLA compile of it). Needs the deploy extra
-(pip install -e ".[deploy]").
+compile and its check against the export (an XLA compile of it). Each row's GFLOP/s is XLA's count of
+the scorer's FLOP (its cost analysis of one window, times B) over its time, against the conv peak
+measured in the same run (bench/_util.py peaks); `summary` gives, per B, the faster of JAX and IREE
+against the best torch.compile mode. The torch rows (random weights only: the network rebuilt from the
+JAX params, checked against JAX to 1e-3 first) need the bench extra; without torch they are left out, said in the JSON.
+Needs the deploy extra (pip install -e ".[deploy]").
 
 python bench/deploy.py --stream [--stream_modes full rolling] [--steps 2000] [--size online | --workdir W]
 times the streaming step instead: one stream, one sample per call, the JAX StreamingScorer's feed
@@ -59,12 +64,51 @@ def _windows(b: int, length: int, dims: dict) -> dict:
           for r in ("force", "state", "cond")}
 
 
-def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tmp: str) -> list[dict]:
+def flop_per_window(fn, params, length: int, dims: dict) -> float | None:
+  """XLA's FLOP count of one window's score (the work is linear in the windows)."""
+  return _util.compile_timed(fn, params, _windows(1, length, dims), np.asarray(jax.random.PRNGKey(0)))[2]
+
+
+def torch_scorers(spec, params, modes) -> tuple[dict, dict]:
+  """({mode: torch.compile'd parallel score}, check vs JAX) of the same network and weights; ({}, reason)
+  without torch."""
+  try:
+    import torch
+    import torch_reference as tr
+  except ImportError as e:
+    return {}, {"skipped": f"torch is not installed ({e}); pip install -e '.[bench]'"}
+  torch.set_num_threads(os.cpu_count())
+  score = tr.ParallelScore(tr.UNet1D(params["net"], spec).eval(), spec).eval()
+  check = tr.check_against_jax(spec, params, score.net, score)
+  if check["eps_max_abs_diff"] > 1e-3 or check["score_max_abs_diff"] > 1e-3:
+    raise SystemExit(f"the PyTorch network does not compute what the JAX one does ({check}); not timing it")
+  return {m: torch.compile(score, mode=m) for m in modes}, dict(check, torch=torch.__version__)
+
+
+def torch_rows(compiled: dict, length: int, dims: dict, batch: int, reps: int) -> list[dict]:
+  import torch
+  import torch_reference as tr
+  w = _windows(batch, length, dims)
+  args = tuple(torch.from_numpy(w[r]) for r in ("force", "state", "cond"))
+  out = []
+  for mode, fn in compiled.items():
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+      fn(*args)
+    first = time.perf_counter() - t0
+    out.append(dict(backend="torch.compile", driver=mode, batch=batch, compile_s=first,
+                    seconds=tr.time_torch(fn, args, reps, 1.0)))
+  return out
+
+
+def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tmp: str,
+         compiled_torch: dict | None = None, flop: float | None = None, peak: float | None = None) -> list[dict]:
   w, key = _windows(batch, length, dims), np.asarray(jax.random.PRNGKey(0))
   compiled, jax_compile_s, _ = _util.compile_timed(fn, params, w, key)
   want = np.asarray(compiled(params, w, key))
   out = [dict(backend="jax", driver=jax.devices()[0].platform, batch=batch, compile_s=jax_compile_s,
               seconds=_util.median_time(compiled, params, w, key, reps=reps, min_time=1.0))]
+  out += torch_rows(compiled_torch or {}, length, dims, batch, reps)
   src, vmfb = os.path.join(tmp, f"b{batch}.anofjax"), os.path.join(tmp, f"b{batch}.iree")
   export.export_scorer(fn, params, batch, length, dims, src, {"threshold": 0.0})  # tau unused: timing only
   t0 = time.perf_counter()
@@ -78,8 +122,12 @@ def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tm
                     max_abs_diff_vs_jax=float(np.max(np.abs(got - want))), iree_version=meta["iree_version"]))
   for r in out:
     r["windows_per_s"] = batch / r["seconds"]
-    print(f"  B={batch:<4d} {r['backend']:5s} {r['driver']:10s} {r['seconds'] * 1e3:9.2f} ms  "
-          f"{r['windows_per_s']:9.1f} windows/s  compile {r['compile_s']:.1f} s"
+    if flop:
+      r["gflops"] = flop * batch / r["seconds"] / 1e9
+      r["pct_conv_peak"] = 100 * r["gflops"] / peak if peak else None
+    print(f"  B={batch:<4d} {r['backend']:13s} {r['driver']:12s} {r['seconds'] * 1e3:9.2f} ms  "
+          f"{r['windows_per_s']:9.1f} windows/s  {r.get('gflops') or float('nan'):6.1f} GFLOP/s  "
+          f"compile {r['compile_s']:.1f} s"
           + (f"  |iree - jax| {r['max_abs_diff_vs_jax']:.1e}" if "max_abs_diff_vs_jax" in r else ""),
           file=sys.stderr, flush=True)
   return out
@@ -133,6 +181,22 @@ def stream_rows(fns: dict, params, length: int, dims: dict, k: int, modes, steps
   return out
 
 
+def summary(rows_: list[dict]) -> list[dict]:
+  """Per batch size: the faster of JAX and IREE, the best torch.compile mode, the ratio of their times."""
+  out = []
+  for b in sorted({r["batch"] for r in rows_ if "batch" in r}):
+    at = [r for r in rows_ if r.get("batch") == b]
+    ours = min((r for r in at if r["backend"] in ("jax", "iree")), key=lambda r: r["seconds"])
+    row = dict(batch=b, fastest=f"{ours['backend']} ({ours['driver']})", fastest_s=ours["seconds"],
+               fastest_pct_conv_peak=ours.get("pct_conv_peak"))
+    torch_ = [r for r in at if r["backend"] == "torch.compile"]
+    if torch_:
+      best = min(torch_, key=lambda r: r["seconds"])
+      row.update(best_torch=best["driver"], best_torch_s=best["seconds"], speedup_vs_torch=best["seconds"] / ours["seconds"])
+    out.append(row)
+  return out
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   ap.add_argument("--workdir", default=None, help="time this trained model instead of a random one")
@@ -141,6 +205,8 @@ def main() -> None:
                   help="K, e.g. '(1,10,20,30)' (default: the workdir's or scoring.DEFAULT_TIMESTEPS)")
   ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 256])
   ap.add_argument("--drivers", nargs="+", default=["local-task", "local-sync"], choices=["local-task", "local-sync"])
+  ap.add_argument("--torch_modes", nargs="*", default=["default", "max-autotune"],
+                  help="torch.compile modes timed beside (none: no torch rows)")
   ap.add_argument("--reps", type=int, default=10)
   ap.add_argument("--stream", action="store_true", help="time the streaming step (one stream, per sample) instead")
   ap.add_argument("--stream_modes", nargs="+", default=["full", "rolling"], choices=["full", "rolling"])
@@ -152,8 +218,21 @@ def main() -> None:
   with tempfile.TemporaryDirectory() as tmp:
     if args.stream:
       out["rows"] += stream_rows(fns, params, length, dims, model["K"], args.stream_modes, args.steps, tmp)
-    for b in args.batches if not args.stream else ():
-      out["rows"] += rows(fns["full"], params, length, dims, b, args.drivers, args.reps, tmp)
+    else:
+      out["peaks"] = _util.peaks()
+      print(f"peaks: matmul {out['peaks']['matmul_gflops']:.0f} GFLOP/s, conv {out['peaks']['conv_gflops']:.0f} "
+            "GFLOP/s", file=sys.stderr, flush=True)
+      flop = flop_per_window(fns["full"], params, length, dims)
+      out["model"]["gflop_per_window"] = flop / 1e9 if flop else None
+      compiled_torch = {}
+      if args.torch_modes and not args.workdir and (model["K"] == 10):
+        compiled_torch, out["torch"] = torch_scorers(_util.spec_and_params(args.size)[0], params, args.torch_modes)
+      elif args.torch_modes:
+        out["torch"] = {"skipped": "the torch network is built for a random model at K = 10 only"}
+      for b in args.batches:
+        out["rows"] += rows(fns["full"], params, length, dims, b, args.drivers, args.reps, tmp, compiled_torch,
+                            flop, out["peaks"]["conv_gflops"])
+      out["summary"] = summary(out["rows"])
   _util.emit(out, args.out)
 
 

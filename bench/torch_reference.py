@@ -147,8 +147,10 @@ class UNet1D(nn.Module):
 class ParallelScore(nn.Module):
   """AnoF-Diff's parallel one-step score on scaled windows, K timesteps in one network call."""
 
-  def __init__(self, net: UNet1D, spec: diffusion.Spec, timesteps=scoring.PAPER_TIMESTEPS):
+  def __init__(self, net: UNet1D, spec: diffusion.Spec, timesteps=scoring.PAPER_TIMESTEPS,
+               error: str = scoring.DEFAULT_ERROR):
     super().__init__()
+    self.squared = {"squared": True, "norm": False}[error]
     sched = spec.schedule()
     ts = np.asarray(timesteps)
     self.net, self.k = net, len(ts)
@@ -168,7 +170,8 @@ class ParallelScore(nn.Module):
     out = self.net(x_t.reshape(k * n, *x0.shape[1:]), ctx, self.t.repeat_interleave(n),
                    cond.expand(k, -1, -1).reshape(k * n, -1)).reshape(eps.shape)
     err = self.w[:, None, None, None] * (out - eps)
-    return torch.sqrt((err ** 2).sum(dim=(2, 3))).mean(0)
+    sq = (err ** 2).sum(dim=(2, 3))  # [K, N]: the squared L2 error per level
+    return (sq if self.squared else torch.sqrt(sq)).mean(0)
 
 
 def check_against_jax(spec, params, tnet, score) -> dict:
@@ -183,7 +186,8 @@ def check_against_jax(spec, params, tnet, score) -> dict:
   # The JAX scorer's noise: the same draw as scoring.parallel_scores makes from this key.
   key = jax.random.PRNGKey(0)
   noise = scoring.draw_noise(key, w["force"].shape, 10)[0]
-  s_jax = scoring.parallel_scores(spec, params["net"], w, key, timesteps=scoring.PAPER_TIMESTEPS, chunk=0)
+  s_jax = scoring.parallel_scores(spec, params["net"], w, key, timesteps=scoring.PAPER_TIMESTEPS, chunk=0,
+                                  error="squared" if score.squared else "norm")
   with torch.inference_mode():
     s_torch = score(_t(x["force"]), _t(x["state"]), _t(x["cond"]), _t(noise)).numpy()
   return {"eps_max_abs_diff": float(np.max(np.abs(eps_torch - np.asarray(eps_jax)))),

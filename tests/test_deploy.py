@@ -87,6 +87,10 @@ def test_the_iree_scores_are_the_jax_exports_and_the_detectors(built, name):
   assert meta["timesteps"] == list(b["det"].score_settings["timesteps"]) == jax_meta["timesteps"]
   assert meta["threshold"] == jax_meta["threshold"] and meta["scaler"] == jax_meta["scaler"]
   assert meta["function"] == "main" and meta["format"] == "anofjax-iree-v1"
+  # python -m anofjax.deploy exports the U-Net's convolutions as matmuls; an existing export keeps its own
+  assert meta.get("conv") == {"default": None, "k4": "matmul"}[name]
+  transposed = len(b["det"].recipe["hp"]["down_dims"]) - 1
+  assert (meta["convolutions"] == transposed) == (name == "k4") and meta["convolutions"] >= transposed
   assert [(i["name"], i["shape"], i["dtype"]) for i in meta["inputs"]] == [
       ("force", [B, b["det"].length, 6], "float32"),
       ("state", [B, b["det"].length, b["det"].dims["state"]], "float32"),

@@ -88,3 +88,29 @@ def test_group_norm_equals_flax_group_norm_with_the_same_params(groups):
   np.testing.assert_allclose(mine.apply(p, x), ref.apply(p, x), atol=1e-5)
   with pytest.raises(ValueError, match="5 groups do not divide 32 channels"):
     unet.GroupNorm(5).init(jax.random.PRNGKey(1), x)
+
+
+@pytest.mark.parametrize("k,stride,padding", [(5, 1, "SAME"), (3, 2, ((1, 1),)), (1, 1, "SAME"), (4, 1, "VALID"),
+                                              (4, 2, "SAME")])
+def test_the_matmul_convolution_equals_lax(k, stride, padding):
+  x = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 5))
+  w = jax.random.normal(jax.random.PRNGKey(1), (k, 5, 7))
+  want = jax.lax.conv_general_dilated(x, w, (stride,), padding, dimension_numbers=("NWC", "WIO", "NWC"))
+  got = unet.conv1d_matmul(x, w, (stride,), padding)
+  assert got.shape == want.shape
+  np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+  with pytest.raises(ValueError, match="without dilation"):
+    unet.conv1d_matmul(x, w, (stride,), padding, rhs_dilation=(2,))
+
+
+def test_a_unet_traced_with_matmul_convolutions_is_the_same_function_without_convolutions():
+  cfg, params, apply, x, ctx, cond = _net()
+  t = jnp.array([1, 10, 50, 90])
+  # a new function each time: a traced function is cached with the form it was first traced with
+  convs = lambda: str(jax.make_jaxpr(lambda *a: apply(*a))(x, ctx, t, cond)).count("conv_general_dilated")
+  want, n_xla = apply(x, ctx, t, cond), convs()
+  with unet.convolutions_as_matmuls():
+    got, n_matmul = apply(x, ctx, t, cond), convs()
+  assert n_matmul == len(cfg.down_dims) - 1 < n_xla  # only the transposed convolutions are left
+  np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+  assert convs() == n_xla  # the form is the context's, not left behind
