@@ -3,12 +3,13 @@ IREE module of the same weights (anofjax/deploy.py, run by anofjax/robot_scorer.
 of the same network (bench/torch_reference.py), in one run on one machine.
 
 python bench/deploy.py [--workdir W | --size default] [--batches 1 32 256] [--config.eval.timesteps='(1,10,20,30)']
-                       [--drivers local-task local-sync] [--torch_modes default max-autotune] [--reps 10]
-                       [--out results/bench/deploy-cpu.json]
+                       [--drivers local-task local-sync] [--convs matmul xla]
+                       [--torch_modes default max-autotune] [--reps 10] [--out results/bench/deploy-cpu.json]
 
 Without --workdir the model is AnoF-Diff's U-Net with random weights on the simulated tasks' channels
 (bench/_util.py). For each batch size B the scorer is exported for B windows and compiled by IREE for
-this CPU (cpu=host); the IREE time is robot_scorer's call (input checks, float32 casts, the module,
+this CPU (cpu=host), once per form of the U-Net's convolutions (--convs: "matmul", as python -m
+anofjax.deploy exports them, and "xla"); the IREE time is robot_scorer's call (input checks, float32 casts, the module,
 the host's NaN guard), the JAX time the jitted raw-window scorer's call (its params passed, as the
 Detector calls it). Median seconds per call; the scores of both on the same windows and key are
 compared (max abs difference in each row). An IREE row's compile_s is deploy.compile_scorer's: the IREE
@@ -16,13 +17,14 @@ compile and its check against the export (an XLA compile of it). Each row's GFLO
 the scorer's FLOP (its cost analysis of one window, times B) over its time, against the conv peak
 measured in the same run (bench/_util.py peaks); `summary` gives, per B, the faster of JAX and IREE
 against the best torch.compile mode. The torch rows (random weights only: the network rebuilt from the
-JAX params, checked against JAX to 1e-3 first) need the bench extra; without torch they are left out, said in the JSON.
+JAX params, checked against JAX to 1e-3 first) need the bench extra; without torch they are left out,
+said in the JSON.
 Needs the deploy extra (pip install -e ".[deploy]").
 
 python bench/deploy.py --stream [--stream_modes full rolling] [--steps 2000] [--size online | --workdir W]
 times the streaming step instead: one stream, one sample per call, the JAX StreamingScorer's feed
 (bad_sample="skip", max_bad=0) and the IREE stream's (robot_scorer.load_stream, driver local-sync: the
-calling thread only), p50 / p99 ms over --steps samples after 100 of warm-up; "full" scores K noise
+calling thread only; per --convs), p50 / p99 ms over --steps samples after 100 of warm-up; "full" scores K noise
 levels per sample, "rolling" one (rolling-K). Pinning to one core is the caller's: taskset -c 0 python
 bench/deploy.py --stream (JAX's thread pool follows the affinity it starts with).
 """
@@ -102,30 +104,33 @@ def torch_rows(compiled: dict, length: int, dims: dict, batch: int, reps: int) -
 
 
 def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tmp: str,
-         compiled_torch: dict | None = None, flop: float | None = None, peak: float | None = None) -> list[dict]:
+         compiled_torch: dict | None = None, flop: float | None = None, peak: float | None = None,
+         convs=deploy.CONVS) -> list[dict]:
   w, key = _windows(batch, length, dims), np.asarray(jax.random.PRNGKey(0))
   compiled, jax_compile_s, _ = _util.compile_timed(fn, params, w, key)
   want = np.asarray(compiled(params, w, key))
   out = [dict(backend="jax", driver=jax.devices()[0].platform, batch=batch, compile_s=jax_compile_s,
               seconds=_util.median_time(compiled, params, w, key, reps=reps, min_time=1.0))]
   out += torch_rows(compiled_torch or {}, length, dims, batch, reps)
-  src, vmfb = os.path.join(tmp, f"b{batch}.anofjax"), os.path.join(tmp, f"b{batch}.iree")
-  export.export_scorer(fn, params, batch, length, dims, src, {"threshold": 0.0})  # tau unused: timing only
-  t0 = time.perf_counter()
-  meta = deploy.compile_scorer(src, vmfb)
-  iree_compile_s = time.perf_counter() - t0
-  for driver in drivers:
-    s = robot_scorer.load(vmfb, driver)
-    got = s(w["force"], w["state"], w["cond"], key)
-    out.append(dict(backend="iree", driver=driver, batch=batch, compile_s=iree_compile_s,
-                    seconds=_util.median_time(s, w["force"], w["state"], w["cond"], key, reps=reps, min_time=1.0),
-                    max_abs_diff_vs_jax=float(np.max(np.abs(got - want))), iree_version=meta["iree_version"]))
+  for conv in convs:
+    src, vmfb = os.path.join(tmp, f"b{batch}-{conv}.anofjax"), os.path.join(tmp, f"b{batch}-{conv}.iree")
+    with deploy.traced(conv):
+      export.export_scorer(fn, params, batch, length, dims, src, {"threshold": 0.0})  # tau unused: timing only
+    t0 = time.perf_counter()
+    meta = deploy.compile_scorer(src, vmfb, conv=conv)
+    iree_compile_s = time.perf_counter() - t0
+    for driver in drivers:
+      s = robot_scorer.load(vmfb, driver)
+      got = s(w["force"], w["state"], w["cond"], key)
+      out.append(dict(backend="iree", driver=driver, conv=conv, batch=batch, compile_s=iree_compile_s,
+                      seconds=_util.median_time(s, w["force"], w["state"], w["cond"], key, reps=reps, min_time=1.0),
+                      max_abs_diff_vs_jax=float(np.max(np.abs(got - want))), iree_version=meta["iree_version"]))
   for r in out:
     r["windows_per_s"] = batch / r["seconds"]
     if flop:
       r["gflops"] = flop * batch / r["seconds"] / 1e9
       r["pct_conv_peak"] = 100 * r["gflops"] / peak if peak else None
-    print(f"  B={batch:<4d} {r['backend']:13s} {r['driver']:12s} {r['seconds'] * 1e3:9.2f} ms  "
+    print(f"  B={batch:<4d} {r['backend']:13s} {r['driver']:12s} {r.get('conv', ''):6s} {r['seconds'] * 1e3:9.2f} ms  "
           f"{r['windows_per_s']:9.1f} windows/s  {r.get('gflops') or float('nan'):6.1f} GFLOP/s  "
           f"compile {r['compile_s']:.1f} s"
           + (f"  |iree - jax| {r['max_abs_diff_vs_jax']:.1e}" if "max_abs_diff_vs_jax" in r else ""),
@@ -146,7 +151,7 @@ def _latency(feed, samples: dict, warmup: int) -> tuple[dict, list]:
 
 
 def stream_rows(fns: dict, params, length: int, dims: dict, k: int, modes, steps: int, tmp: str,
-                warmup: int = 100) -> list[dict]:
+                warmup: int = 100, convs=deploy.CONVS) -> list[dict]:
   """One-stream step latency of the JAX StreamingScorer's feed and the IREE stream's feed
   (robot_scorer.load_stream, local-sync) on the same samples, per mode ("full": K levels per sample;
   "rolling": rolling-K); each row's max |IREE - JAX| over the ready scores."""
@@ -161,23 +166,25 @@ def stream_rows(fns: dict, params, length: int, dims: dict, k: int, modes, steps
     ref = online.StreamingScorer(fn, params, length, dims, rule=rule, bad_sample="skip", max_bad=0,
                                  rolling_k=rolling_k)
     jax_times, jax_out = _latency(ref.feed, samples, warmup)
-    path = os.path.join(tmp, f"stream-{mode}.iree")
-    t0 = time.perf_counter()
-    meta = deploy.compile_step(fn, params, rule, 1, length, dims, path, rolling_k)
-    compile_s = time.perf_counter() - t0
-    iree_times, iree_out = _latency(robot_scorer.load_stream(path).feed, samples, warmup)
     ready = np.array([o["ready"][0] for o in jax_out])
-    diff = np.abs(np.array([o["score"][0] for o in iree_out]) - np.array([o["score"][0] for o in jax_out]))[ready]
-    for backend, times in (("jax", jax_times), ("iree", iree_times)):
-      row = dict(stream_mode=mode, backend=backend, driver="local-sync" if backend == "iree" else jax.devices()[0].platform,
-                 streams=1, steps=steps, rolling_k=rolling_k, **times)
-      if backend == "iree":
-        row.update(compile_s=compile_s, max_abs_diff_vs_jax=float(diff.max(initial=0.0)),
-                   iree_version=meta["iree_version"])
-      out.append(row)
-      print(f"  stream {mode:8s} {backend:5s} p50 {times['p50_ms']:6.3f} ms  p99 {times['p99_ms']:6.3f} ms"
-            + (f"  compile {compile_s:.1f} s  |iree - jax| {row['max_abs_diff_vs_jax']:.1e}" if backend == "iree" else ""),
+    rows_ = [dict(stream_mode=mode, backend="jax", driver=jax.devices()[0].platform, streams=1, steps=steps,
+                  rolling_k=rolling_k, **jax_times)]
+    for conv in convs:
+      path = os.path.join(tmp, f"stream-{mode}-{conv}.iree")
+      t0 = time.perf_counter()
+      meta = deploy.compile_step(fn, params, rule, 1, length, dims, path, rolling_k, conv=conv)
+      compile_s = time.perf_counter() - t0
+      iree_times, iree_out = _latency(robot_scorer.load_stream(path).feed, samples, warmup)
+      diff = np.abs(np.array([o["score"][0] for o in iree_out]) - np.array([o["score"][0] for o in jax_out]))[ready]
+      rows_.append(dict(stream_mode=mode, backend="iree", driver="local-sync", conv=conv, streams=1, steps=steps,
+                        rolling_k=rolling_k, **iree_times, compile_s=compile_s,
+                        max_abs_diff_vs_jax=float(diff.max(initial=0.0)), iree_version=meta["iree_version"]))
+    for row in rows_:
+      print(f"  stream {mode:8s} {row['backend']:5s} {row.get('conv', ''):6s} p50 {row['p50_ms']:6.3f} ms  "
+            f"p99 {row['p99_ms']:6.3f} ms" + (f"  compile {row['compile_s']:.1f} s  |iree - jax| "
+                                               f"{row['max_abs_diff_vs_jax']:.1e}" if "compile_s" in row else ""),
             file=sys.stderr, flush=True)
+    out += rows_
   return out
 
 
@@ -187,7 +194,8 @@ def summary(rows_: list[dict]) -> list[dict]:
   for b in sorted({r["batch"] for r in rows_ if "batch" in r}):
     at = [r for r in rows_ if r.get("batch") == b]
     ours = min((r for r in at if r["backend"] in ("jax", "iree")), key=lambda r: r["seconds"])
-    row = dict(batch=b, fastest=f"{ours['backend']} ({ours['driver']})", fastest_s=ours["seconds"],
+    how = ", ".join(x for x in (ours["driver"], ours.get("conv")) if x)
+    row = dict(batch=b, fastest=f"{ours['backend']} ({how})", fastest_s=ours["seconds"],
                fastest_pct_conv_peak=ours.get("pct_conv_peak"))
     torch_ = [r for r in at if r["backend"] == "torch.compile"]
     if torch_:
@@ -205,6 +213,8 @@ def main() -> None:
                   help="K, e.g. '(1,10,20,30)' (default: the workdir's or scoring.DEFAULT_TIMESTEPS)")
   ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 256])
   ap.add_argument("--drivers", nargs="+", default=["local-task", "local-sync"], choices=["local-task", "local-sync"])
+  ap.add_argument("--convs", nargs="+", default=list(deploy.CONVS), choices=deploy.CONVS,
+                  help="the U-Net's convolutions in the IREE modules: as matmuls (the default export) and XLA's")
   ap.add_argument("--torch_modes", nargs="*", default=["default", "max-autotune"],
                   help="torch.compile modes timed beside (none: no torch rows)")
   ap.add_argument("--reps", type=int, default=10)
@@ -217,7 +227,8 @@ def main() -> None:
   out = dict(machine=_util.machine(), model=dict(model, length=length, dims=dims), rows=[])
   with tempfile.TemporaryDirectory() as tmp:
     if args.stream:
-      out["rows"] += stream_rows(fns, params, length, dims, model["K"], args.stream_modes, args.steps, tmp)
+      out["rows"] += stream_rows(fns, params, length, dims, model["K"], args.stream_modes, args.steps, tmp,
+                                 convs=args.convs)
     else:
       out["peaks"] = _util.peaks()
       print(f"peaks: matmul {out['peaks']['matmul_gflops']:.0f} GFLOP/s, conv {out['peaks']['conv_gflops']:.0f} "
@@ -231,7 +242,7 @@ def main() -> None:
         out["torch"] = {"skipped": "the torch network is built for a random model at K = 10 only"}
       for b in args.batches:
         out["rows"] += rows(fns["full"], params, length, dims, b, args.drivers, args.reps, tmp, compiled_torch,
-                            flop, out["peaks"]["conv_gflops"])
+                            flop, out["peaks"]["conv_gflops"], args.convs)
       out["summary"] = summary(out["rows"])
   _util.emit(out, args.out)
 
