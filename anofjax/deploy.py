@@ -23,7 +23,7 @@ and initial fill), `streams`, `length`, `dims`, `rule`, `threshold` (the rule's 
 robot_scorer.load_stream runs it.
 
 The U-Net's convolutions are exported as matmuls (conv="matmul": unet.convolutions_as_matmuls, the same
-function to float rounding), which IREE's CPU backend runs about 3x faster than its own convolutions
+function to float rounding), which IREE's CPU backend runs 3.5-4x faster than its own convolutions
 here; conv="xla" keeps lax.conv_general_dilated (meta "conv" says which).
 
 A module compiled for cpu="host" runs on CPUs with this machine's instruction set extensions; for a

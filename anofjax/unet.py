@@ -60,7 +60,7 @@ def conv1d_matmul(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dila
 def convolutions_as_matmuls():
   """Within it, a U-Net traced (init, apply, a jitted or exported scorer) runs its convolutions as
   conv1d_matmul: the same function to float rounding, which IREE's CPU backend compiles to its matmul
-  kernels, about 3x faster than its convolutions here (anofjax/deploy.py; docs/performance.md). A function
+  kernels, 3.5-4x faster than its convolutions here (anofjax/deploy.py; docs/performance.md). A function
   jitted before keeps the form it was traced with."""
   token = _CONV.set(conv1d_matmul)
   try:

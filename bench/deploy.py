@@ -104,8 +104,7 @@ def torch_rows(compiled: dict, length: int, dims: dict, batch: int, reps: int) -
 
 
 def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tmp: str,
-         compiled_torch: dict | None = None, flop: float | None = None, peak: float | None = None,
-         convs=deploy.CONVS) -> list[dict]:
+         compiled_torch: dict | None = None, convs=deploy.CONVS) -> list[dict]:
   w, key = _windows(batch, length, dims), np.asarray(jax.random.PRNGKey(0))
   compiled, jax_compile_s, _ = _util.compile_timed(fn, params, w, key)
   want = np.asarray(compiled(params, w, key))
@@ -127,12 +126,8 @@ def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tm
                       max_abs_diff_vs_jax=float(np.max(np.abs(got - want))), iree_version=meta["iree_version"]))
   for r in out:
     r["windows_per_s"] = batch / r["seconds"]
-    if flop:
-      r["gflops"] = flop * batch / r["seconds"] / 1e9
-      r["pct_conv_peak"] = 100 * r["gflops"] / peak if peak else None
     print(f"  B={batch:<4d} {r['backend']:13s} {r['driver']:12s} {r.get('conv', ''):6s} {r['seconds'] * 1e3:9.2f} ms  "
-          f"{r['windows_per_s']:9.1f} windows/s  {r.get('gflops') or float('nan'):6.1f} GFLOP/s  "
-          f"compile {r['compile_s']:.1f} s"
+          f"{r['windows_per_s']:9.1f} windows/s  compile {r['compile_s']:.1f} s"
           + (f"  |iree - jax| {r['max_abs_diff_vs_jax']:.1e}" if "max_abs_diff_vs_jax" in r else ""),
           file=sys.stderr, flush=True)
   return out
@@ -233,8 +228,6 @@ def main() -> None:
       out["peaks"] = _util.peaks()
       print(f"peaks: matmul {out['peaks']['matmul_gflops']:.0f} GFLOP/s, conv {out['peaks']['conv_gflops']:.0f} "
             "GFLOP/s", file=sys.stderr, flush=True)
-      flop = flop_per_window(fns["full"], params, length, dims)
-      out["model"]["gflop_per_window"] = flop / 1e9 if flop else None
       compiled_torch = {}
       if args.torch_modes and not args.workdir and (model["K"] == 10):
         compiled_torch, out["torch"] = torch_scorers(_util.spec_and_params(args.size)[0], params, args.torch_modes)
@@ -242,7 +235,12 @@ def main() -> None:
         out["torch"] = {"skipped": "the torch network is built for a random model at K = 10 only"}
       for b in args.batches:
         out["rows"] += rows(fns["full"], params, length, dims, b, args.drivers, args.reps, tmp, compiled_torch,
-                            flop, out["peaks"]["conv_gflops"], args.convs)
+                            args.convs)
+      flop = flop_per_window(fns["full"], params, length, dims)  # after the rows: their compile times are cold
+      out["model"]["gflop_per_window"] = flop / 1e9 if flop else None
+      for r in out["rows"]:
+        r["gflops"] = flop * r["batch"] / r["seconds"] / 1e9 if flop else None
+        r["pct_conv_peak"] = 100 * r["gflops"] / out["peaks"]["conv_gflops"] if flop else None
       out["summary"] = summary(out["rows"])
   _util.emit(out, args.out)
 
