@@ -1,13 +1,17 @@
-"""Collect eval.json files into the Markdown tables of docs/results.md.
+"""Collect eval rows (eval.json files, or a comparison's results.json) into the Markdown tables of
+docs/results.md, each figure the mean over the seeds of its row.
 
 python scripts/results_table.py runs/*/eval.json              # F1_c, F1_best, AUROC, AUPRC per row
 python scripts/results_table.py --by_kind W/*/*/seed0/eval.json   # AUROC overall and per anomaly kind
+python scripts/results_table.py --by_kind --default_only results/sim3-default/results.json   # one row per method
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+
+import numpy as np
 
 from anofjax import report
 
@@ -23,23 +27,39 @@ def _order(key) -> tuple:
           {"parallel": 0, "paper": 1, "iterative": 2}.get(scorer, 3), scorer)
 
 
+def _rows(path: str) -> list[dict]:
+  with open(path) as f:
+    data = json.load(f)
+  return data if isinstance(data, list) else data["rows"]
+
+
+def _mean(values) -> float | None:
+  values = [v for v in values if v is not None]
+  return float(np.mean(values)) if values else None
+
+
 def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("paths", nargs="+")
   ap.add_argument("--by_kind", action="store_true", help="AUROC per anomaly kind instead of the F1 columns")
+  ap.add_argument("--default_only", action="store_true", help="each method's default scorer only (a comparison's "
+                  "rows say which)")
   args = ap.parse_args(argv)
-  rows = {}
+  groups = {}
   for p in args.paths:
-    for r in json.load(open(p))["rows"]:
-      rows[(r["method"], r["scorer"], r["task"])] = r
+    for r in _rows(p):
+      if not args.default_only or r.get("default", True):
+        groups.setdefault((r["method"], r["scorer"], r["task"]), []).append(r)
+  get = lambda rs, k: _mean(r.get(k) for r in rs)
+  kind = lambda rs, k: _mean(r.get("by_kind", {}).get(k, {}).get("AUROC") for r in rs)
   if args.by_kind:
-    kinds = [k for k in KINDS if any(k in r.get("by_kind", {}) for r in rows.values())]
-    header = ["task", "method", "scorer", "AUROC", *kinds]
-    cells = lambda r: [r["AUROC"]] + [r.get("by_kind", {}).get(k, {}).get("AUROC") for k in kinds]
+    kinds = [k for k in KINDS if any(k in r.get("by_kind", {}) for rs in groups.values() for r in rs)]
+    header = ["task", "method", "scorer", "seeds", "AUROC", *kinds]
+    cells = lambda rs: [get(rs, "AUROC")] + [kind(rs, k) for k in kinds]
   else:
-    header = ["task", "method", "scorer", "F1_c", "F1_best (oracle)", "AUROC", "AUPRC"]
-    cells = lambda r: [r[k] for k in ("F1_c", "F1_best", "AUROC", "AUPRC")]
-  table = [[r["task"], r["method"], r["scorer"], *cells(r)] for r in (rows[k] for k in sorted(rows, key=_order))]
+    header = ["task", "method", "scorer", "seeds", "F1_c", "F1_best (oracle)", "AUROC", "AUPRC"]
+    cells = lambda rs: [get(rs, k) for k in ("F1_c", "F1_best", "AUROC", "AUPRC")]
+  table = [[k[2], k[0], k[1], len(groups[k]), *cells(groups[k])] for k in sorted(groups, key=_order)]
   print(report.markdown(header, table), end="")
 
 
