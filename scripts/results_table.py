@@ -1,7 +1,7 @@
 """Collect eval rows (eval.json files, or a comparison's results.json) into the Markdown tables of
 docs/results.md, each figure the mean over the seeds of its row.
 
-python scripts/results_table.py runs/*/eval.json              # F1_c, F1_best, AUROC, AUPRC per row
+python scripts/results_table.py runs/*/eval.json              # F1_c, F1_best, AUROC, AUPRC, VUS_PR per row
 python scripts/results_table.py --by_kind W/*/*/seed0/eval.json   # AUROC overall and per anomaly kind
 python scripts/results_table.py --by_kind --default_only results/sim3-default/results.json   # one row per method
 """
@@ -57,8 +57,8 @@ def main(argv=None) -> None:
     header = ["task", "method", "scorer", "seeds", "AUROC", *kinds]
     cells = lambda rs: [get(rs, "AUROC")] + [kind(rs, k) for k in kinds]
   else:
-    header = ["task", "method", "scorer", "seeds", "F1_c", "F1_best (oracle)", "AUROC", "AUPRC"]
-    cells = lambda rs: [get(rs, k) for k in ("F1_c", "F1_best", "AUROC", "AUPRC")]
+    header = ["task", "method", "scorer", "seeds", "F1_c", "F1_best (oracle)", "AUROC", "AUPRC", "VUS_PR"]
+    cells = lambda rs: [get(rs, k) for k in ("F1_c", "F1_best", "AUROC", "AUPRC", "VUS_PR")]
   table = [[k[2], k[0], k[1], len(groups[k]), *cells(groups[k])] for k in sorted(groups, key=_order)]
   print(report.markdown(header, table), end="")
 
