@@ -105,12 +105,6 @@ def _stored(path: str) -> dict:
   return cells
 
 
-def _write_json(path: str, rows: list[dict]) -> None:
-  with open(path + ".tmp", "w") as f:
-    json.dump(rows, f, indent=1)
-  os.replace(path + ".tmp", path)  # atomic: a run killed while writing leaves the previous file
-
-
 def _define(fv: flags.FlagValues, argv: list[str]) -> None:
   flags.DEFINE_string("out", None, "where the tables go", required=True, flag_values=fv)
   flags.DEFINE_list("tasks", list(TASKS), f"comma-separated, of {TASKS + REAL_TASKS}", flag_values=fv)
@@ -171,7 +165,7 @@ def main(argv=None) -> int:
                      shared, fv.evaluate)
       done[cell] = [dict(r, seed=seed, entry=method, default=(i == 0), cell=keys[cell]) for i, r in enumerate(rows)]
     if fv.evaluate:  # this run's cells so far, and the earlier run's rows of those still to come
-      _write_json(path, [r for c in cells for r in done.get(c, stored.get(keys[c], []))])
+      staleness.write_json(path, [r for c in cells for r in done.get(c, stored.get(keys[c], []))])
   if not fv.evaluate:
     print(f"fitted {len(tasks)} task(s) x {len(fv.methods)} method(s) under {fv.workdir}; nothing scored")
     return 0

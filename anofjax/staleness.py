@@ -63,7 +63,7 @@ def check_data(wd: str, dc: ml_collections.ConfigDict) -> str | None:
     if fitted:
       print(f"{wd}: no record of the data it was fitted on (fitted before {DATA_RECORD} existed); taken to be "
             f"the data {now.get('root') or dc.source} holds now, and recorded", file=sys.stderr)
-    _write_record(record, now)
+    write_json(record, now)
     return None
   root = now.get("root", "")
   if root and not os.path.isdir(root):
@@ -80,10 +80,11 @@ def check_data(wd: str, dc: ml_collections.ConfigDict) -> str | None:
   return old.get("root") if old.get("root") != root else None
 
 
-def _write_record(path: str, fingerprint: dict) -> None:
-  os.makedirs(os.path.dirname(path), exist_ok=True)
+def write_json(path: str, obj) -> None:
+  """obj as JSON at path, through a temporary file (a data record here; compare's results.json)."""
+  os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
   with open(path + ".tmp", "w") as f:
-    json.dump(fingerprint, f, indent=1)
+    json.dump(obj, f, indent=1)
   os.replace(path + ".tmp", path)  # atomic: a killed run leaves the old record or the new one
 
 
