@@ -36,65 +36,23 @@ this module does not.
 
 from __future__ import annotations
 
-import contextlib
-import importlib.metadata
 import json
 import math
 import os
-import re
 import tempfile
 
 import jax
 import numpy as np
 from absl import flags
 
-from anofjax import cli, config_validation, export, unet
+from anofjax import cli, config_validation, export, iree_build
 
 FORMAT = "anofjax-iree-v1"
 STREAM_FORMAT = "anofjax-iree-stream-v1"
 # The streaming step's inputs after its state leaves, and the rows of its out [4, S] (online.step_fn).
 STREAM_INPUTS = ("force", "state", "cond", "active", "key", "i")
 OUT_ROWS = ("score", "ready", "alarm", "statistic")
-BACKENDS = ("llvm-cpu", "cuda")
 INPUTS = ("force", "state", "cond", "key")
-CONVS = ("matmul", "xla")
-INSTALL = 'pip install -e ".[deploy]" (iree-base-compiler, iree-base-runtime)'
-# The compiled module must score as the export within this (float32 reassociation; measured ~1e-7).
-CHECK_RTOL, CHECK_ATOL = 1e-4, 1e-6
-
-
-def _iree_compiler():
-  try:
-    import iree.compiler
-  except ImportError as e:
-    raise ImportError(f"compiling a scorer with IREE needs its compiler: {INSTALL}") from e
-  return iree.compiler
-
-
-def _robot_scorer():
-  try:
-    from anofjax import robot_scorer
-  except ImportError as e:
-    raise ImportError(f"checking the compiled scorer needs IREE's runtime: {INSTALL}") from e
-  return robot_scorer
-
-
-def _version(package: str, module) -> str:
-  try:
-    return importlib.metadata.version(package)
-  except importlib.metadata.PackageNotFoundError:  # a source build of IREE
-    return module.version.VERSION
-
-
-def entry_point(mlir: str) -> tuple[str, str]:
-  """(module, function) of a StableHLO module's text: jax.export's ("jit__lambda", "main") for a scorer;
-  IREE's runtime calls it "module.function" (iree-run-module --function=function)."""
-  modules = re.findall(r"^module @([\w$.]+)", mlir, re.MULTILINE)
-  names = re.findall(r"func\.func public @([\w$.]+)", mlir)
-  if len(modules) != 1 or len(names) != 1:
-    raise ValueError(f"expected one named module with one public function in the exported StableHLO, found "
-                     f"modules {modules} and functions {names}")
-  return modules[0], names[0]
 
 
 def signature(exp) -> dict:
@@ -108,69 +66,19 @@ def signature(exp) -> dict:
           "outputs": [spec("scores", exp.out_avals[0])]}
 
 
-def compile_args(backend: str, cpu: str) -> list[str]:
-  """iree-compile flags beyond the target backend: the LLVM CPU for llvm-cpu; none for cuda (IREE's
-  default GPU; give --iree-cuda-target=sm_80 or so through extra_args: IREE 3.14 refuses sm_90 with
-  "missing GPU target"; IREE embeds PTX, which the CUDA driver should JIT for a newer GPU: untested)."""
-  if backend not in BACKENDS:
-    raise ValueError(f"IREE backend {backend!r} is not one of {BACKENDS}")
-  return [f"--iree-llvmcpu-target-cpu={cpu}"] if backend == "llvm-cpu" else []
-
-
-def traced(conv: str):
-  """The context an export for IREE is traced in: the U-Net's convolutions as matmuls ("matmul") or
-  XLA's ("xla")."""
-  if conv not in CONVS:
-    raise ValueError(f"conv {conv!r} is not one of {CONVS}")
-  return unet.convolutions_as_matmuls() if conv == "matmul" else contextlib.nullcontext()
-
-
 def _check(exp, vmfb: bytes, function: str, sig: dict, where: str) -> float:
   """Max |IREE - JAX| of the compiled module's scores on random windows [B, ...] and one key; a
-  ValueError when they differ by more than CHECK_RTOL / CHECK_ATOL."""
+  ValueError when they differ by more than iree_build.CHECK_RTOL / iree_build.CHECK_ATOL."""
   rng = np.random.default_rng(0)
   args = [rng.standard_normal(i["shape"]).astype(np.float32) for i in sig["inputs"][:3]]
   args.append(np.array([0, 42], np.uint32))
-  rs = _robot_scorer()
+  rs = iree_build.runtime()
   got = np.asarray(rs.module_function(vmfb, function, rs.ireert.Config("local-task"))(*args).to_host())
   want = np.asarray(exp.call(*args))
-  if not np.allclose(got, want, rtol=CHECK_RTOL, atol=CHECK_ATOL):
+  if not np.allclose(got, want, rtol=iree_build.CHECK_RTOL, atol=iree_build.CHECK_ATOL):
     raise ValueError(f"{where}: the IREE module scores {got[:4]} where the export scores {want[:4]} on the same "
                      "windows and key; not written (report the IREE version and target)")
   return float(np.max(np.abs(got - want)))
-
-
-def _compile(mlir: str, backend: str, cpu: str, extra_args, where: str, out_path: str) -> tuple[bytes, dict]:
-  """(vmfb, meta fields: module, function, convolutions (how many the StableHLO holds), iree_target,
-  iree_version, vmfb_sha256) of a StableHLO module's
-  text compiled by IREE; a RuntimeError naming `where` and out_path (not written) if IREE refuses it."""
-  compiler = _iree_compiler()
-  args = compile_args(backend, cpu)
-  module, function = entry_point(mlir)
-  try:
-    vmfb = compiler.compile_str(mlir, input_type="stablehlo", target_backends=[backend],
-                                extra_args=args + list(extra_args))
-  except compiler.CompilerToolError as e:
-    flags = " ".join(args + list(extra_args))
-    raise RuntimeError(f"{where}: IREE {_version('iree-base-compiler', compiler)} could not compile its "
-                       f"StableHLO for {backend} ({flags}); {out_path} not written: {e}") from e
-  return vmfb, dict(module=module, function=function, convolutions=mlir.count("stablehlo.convolution"),
-                    iree_target={"backend": backend, "cpu": cpu if backend == "llvm-cpu" else None,
-                                 "extra_args": list(extra_args)},
-                    iree_version=_version("iree-base-compiler", compiler), vmfb_sha256=export._sha256(vmfb))
-
-
-def _checkable(backend: str, cpu: str) -> bool:
-  """Whether a module of this target runs here, so that it is checked against JAX before it is written."""
-  return backend == "llvm-cpu" and cpu in ("host", "generic")
-
-
-def _write(out_path: str, info: dict, vmfb: bytes) -> dict:
-  """Write the zip of scorer.vmfb and meta.json = info with its checksum ("sha256"); returns that meta."""
-  info = json.loads(json.dumps(info))  # checksummed as robot_scorer will parse it
-  info["sha256"] = export.meta_checksum(info)
-  export.write_zip(out_path, {"scorer.vmfb": vmfb, "meta.json": json.dumps(info, indent=1)})
-  return info
 
 
 def compile_scorer(exported_path: str, out_path: str, backend: str = "llvm-cpu", cpu: str = "host",
@@ -180,22 +88,22 @@ def compile_scorer(exported_path: str, out_path: str, backend: str = "llvm-cpu",
 
   backend: "llvm-cpu" (cpu: the LLVM CPU name, "host" = this machine's) or "cuda". A module that runs
   here (llvm-cpu for cpu "host" or "generic") is checked against the export first (`_check`). conv: how
-  the export's convolutions were traced (`traced`), recorded in the meta when known."""
-  _iree_compiler()
-  compile_args(backend, cpu)
+  the export's convolutions were traced (iree_build.traced), recorded in the meta when known."""
+  iree_build.compiler()
+  iree_build.compile_args(backend, cpu)
   exp, meta = export.read(exported_path)
   if "threshold" not in meta:
     raise ValueError(f"{exported_path}: has no threshold, so nothing could alarm; export a workdir calibrated with "
                      "python -m anofjax.online_eval")
-  vmfb, compiled = _compile(exp.mlir_module(), backend, cpu, extra_args, exported_path, out_path)
+  vmfb, compiled = iree_build.compile_mlir(exp.mlir_module(), backend, cpu, extra_args, exported_path, out_path)
   sig = signature(exp)
   info = {k: v for k, v in meta.items() if k not in ("format", "sha256")}
   info.update(sig, **compiled, format=FORMAT, source_format=meta["format"])
   if conv is not None:
     info["conv"] = conv
-  if _checkable(backend, cpu):
+  if iree_build.checkable(backend, cpu):
     info["iree_check_max_abs_diff"] = _check(exp, vmfb, compiled["function"], sig, f"{out_path} from {exported_path}")
-  return _write(out_path, info, vmfb)
+  return iree_build.write(out_path, info, vmfb)
 
 
 def export_workdir(workdir: str, out_path: str, streams: int = 1, backend: str = "llvm-cpu", cpu: str = "host",
@@ -203,11 +111,11 @@ def export_workdir(workdir: str, out_path: str, streams: int = 1, backend: str =
   """export.export_workdir (its checks: calibrated threshold for these score settings, a JAX method),
   traced with `conv`'s convolutions into a temporary file, compiled by compile_scorer to out_path;
   returns its meta."""
-  _iree_compiler()  # before the export's minutes: a missing extra says so at once
-  compile_args(backend, cpu)
+  iree_build.compiler()  # before the export's minutes: a missing extra says so at once
+  iree_build.compile_args(backend, cpu)
   with tempfile.TemporaryDirectory() as tmp:
     path = os.path.join(tmp, "scorer.anofjax")
-    with traced(conv):
+    with iree_build.traced(conv):
       export.export_workdir(workdir, path, streams, **score_settings)
     return compile_scorer(path, out_path, backend, cpu, conv=conv)
 
@@ -301,9 +209,9 @@ def _check_stream(exp, vmfb: bytes, function: str, leaves: list, length: int, ro
                   where: str) -> float:
   """Max |IREE - JAX| of out over L + K steps of random samples, each side fed its own state back (so
   that the windows fill and ready scores are compared); a ValueError when they differ by more than
-  CHECK_RTOL / CHECK_ATOL."""
+  iree_build.CHECK_RTOL / iree_build.CHECK_ATOL."""
   rng = np.random.default_rng(0)
-  rs = _robot_scorer()
+  rs = iree_build.runtime()
   fn = rs.module_function(vmfb, function, rs.ireert.Config("local-task"))
   n = len(leaves)
   mine = theirs = [rs.initial_value(leaf) for leaf in leaves]
@@ -315,7 +223,7 @@ def _check_stream(exp, vmfb: bytes, function: str, leaves: list, length: int, ro
     got = [np.asarray(o.to_host()) for o in fn(*mine, *x)]
     want = [np.asarray(o) for o in exp.call(*theirs, *x)]
     mine, theirs = got[:n], want[:n]
-    if not np.allclose(got[-1], want[-1], rtol=CHECK_RTOL, atol=CHECK_ATOL):
+    if not np.allclose(got[-1], want[-1], rtol=iree_build.CHECK_RTOL, atol=iree_build.CHECK_ATOL):
       raise ValueError(f"{where}: at step {i} the IREE module gives out = {got[-1].tolist()} where the export gives "
                        f"{want[-1].tolist()} on the same samples, state and key; not written (report the IREE version "
                        "and backend)")
@@ -341,8 +249,8 @@ def compile_stream(workdir: str, out_path: str, streams: int = 1, rolling_k: int
   from anofjax import detector, online_eval
   from anofjax.data import scaling
 
-  _iree_compiler()  # before the export: a missing extra says so at once
-  compile_args(backend, cpu)
+  iree_build.compiler()  # before the export: a missing extra says so at once
+  iree_build.compile_args(backend, cpu)
   export._check_streams(streams)
   fitted = detector.fitted_file(workdir)
   if fitted is not None:  # as export.export_workdir: a host callback cannot be exported
@@ -376,16 +284,16 @@ def compile_step(score_fn, params, rule, streams: int, length: int, dims: dict, 
   IREE and written as the anofjax-iree-stream-v1 zip to out_path with `meta` (what the robot side needs
   beside the module: scaling, score settings, ...) added; returns its meta. compile_stream calls it
   with a workdir's scorer; bench/deploy.py with a random network."""
-  with traced(conv):
+  with iree_build.traced(conv):
     exp, leaves = export_stream(score_fn, params, rule, streams, length, dims, rolling_k)
-  vmfb, compiled = _compile(exp.mlir_module(), backend, cpu, extra_args, where, out_path)
+  vmfb, compiled = iree_build.compile_mlir(exp.mlir_module(), backend, cpu, extra_args, where, out_path)
   info = dict(meta or {}, **stream_signature(exp, leaves), **compiled, format=STREAM_FORMAT, kind="stream",
               streams=streams, length=length, dims=dict(dims), state=leaves, out_rows=list(OUT_ROWS),
               rolling_k=rolling_k, rule=rule.to_dict(), threshold=float(rule.level), conv=conv)
-  if _checkable(backend, cpu):
+  if iree_build.checkable(backend, cpu):
     info["iree_check_max_abs_diff"] = _check_stream(exp, vmfb, compiled["function"], leaves, length, rolling_k,
                                                     f"{out_path} from {where}")
-  return _write(out_path, info, vmfb)
+  return iree_build.write(out_path, info, vmfb)
 
 
 def _define(fv: flags.FlagValues) -> None:
@@ -396,8 +304,8 @@ def _define(fv: flags.FlagValues) -> None:
                     "instead of the batched scorer", flag_values=fv)
   flags.DEFINE_integer("rolling_k", None, "with --stream: rolling-K, one noise level per sample (K = the score's "
                        "number of timesteps)", lower_bound=1, flag_values=fv)
-  flags.DEFINE_enum("conv", "matmul", CONVS, "the U-Net's convolutions in the module: as matmuls (IREE runs them "
-                    "faster) or XLA's", flag_values=fv)
+  flags.DEFINE_enum("conv", "matmul", iree_build.CONVS, "the U-Net's convolutions in the module: as matmuls (IREE "
+                    "runs them faster) or XLA's", flag_values=fv)
   flags.DEFINE_string("alarm_rule", None, "with --stream: the alarm rule of online.json's alarm_rules of this kind "
                       "(e.g. cusum) instead of its threshold", flag_values=fv)
 

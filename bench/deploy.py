@@ -41,7 +41,7 @@ import jax
 import numpy as np
 
 import _util
-from anofjax import alarms, deploy, detector, export, online, robot_scorer, scoring
+from anofjax import alarms, deploy, detector, export, iree_build, online, robot_scorer, scoring
 
 
 def _scorer(args):
@@ -104,7 +104,7 @@ def torch_rows(compiled: dict, length: int, dims: dict, batch: int, reps: int) -
 
 
 def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tmp: str,
-         compiled_torch: dict | None = None, convs=deploy.CONVS) -> list[dict]:
+         compiled_torch: dict | None = None, convs=iree_build.CONVS) -> list[dict]:
   w, key = _windows(batch, length, dims), np.asarray(jax.random.PRNGKey(0))
   compiled, jax_compile_s, _ = _util.compile_timed(fn, params, w, key)
   want = np.asarray(compiled(params, w, key))
@@ -113,7 +113,7 @@ def rows(fn, params, length: int, dims: dict, batch: int, drivers, reps: int, tm
   out += torch_rows(compiled_torch or {}, length, dims, batch, reps)
   for conv in convs:
     src, vmfb = os.path.join(tmp, f"b{batch}-{conv}.anofjax"), os.path.join(tmp, f"b{batch}-{conv}.iree")
-    with deploy.traced(conv):
+    with iree_build.traced(conv):
       export.export_scorer(fn, params, batch, length, dims, src, {"threshold": 0.0})  # tau unused: timing only
     t0 = time.perf_counter()
     meta = deploy.compile_scorer(src, vmfb, conv=conv)
@@ -146,7 +146,7 @@ def _latency(feed, samples: dict, warmup: int) -> tuple[dict, list]:
 
 
 def stream_rows(fns: dict, params, length: int, dims: dict, k: int, modes, steps: int, tmp: str,
-                warmup: int = 100, convs=deploy.CONVS) -> list[dict]:
+                warmup: int = 100, convs=iree_build.CONVS) -> list[dict]:
   """One-stream step latency of the JAX StreamingScorer's feed and the IREE stream's feed
   (robot_scorer.load_stream, local-sync) on the same samples, per mode ("full": K levels per sample;
   "rolling": rolling-K); each row's max |IREE - JAX| over the ready scores."""
@@ -195,7 +195,8 @@ def summary(rows_: list[dict]) -> list[dict]:
     torch_ = [r for r in at if r["backend"] == "torch.compile"]
     if torch_:
       best = min(torch_, key=lambda r: r["seconds"])
-      row.update(best_torch=best["driver"], best_torch_s=best["seconds"], speedup_vs_torch=best["seconds"] / ours["seconds"])
+      row.update(best_torch=best["driver"], best_torch_s=best["seconds"],
+                 speedup_vs_torch=best["seconds"] / ours["seconds"])
     out.append(row)
   return out
 
@@ -208,7 +209,7 @@ def main() -> None:
                   help="K, e.g. '(1,10,20,30)' (default: the workdir's or scoring.DEFAULT_TIMESTEPS)")
   ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 256])
   ap.add_argument("--drivers", nargs="+", default=["local-task", "local-sync"], choices=["local-task", "local-sync"])
-  ap.add_argument("--convs", nargs="+", default=list(deploy.CONVS), choices=deploy.CONVS,
+  ap.add_argument("--convs", nargs="+", default=list(iree_build.CONVS), choices=iree_build.CONVS,
                   help="the U-Net's convolutions in the IREE modules: as matmuls (the default export) and XLA's")
   ap.add_argument("--torch_modes", nargs="*", default=["default", "max-autotune"],
                   help="torch.compile modes timed beside (none: no torch rows)")

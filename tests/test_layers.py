@@ -21,7 +21,7 @@ LAYERS = [
                     "anofjax.config_validation", "anofjax.workdir", "anofjax.experiment", "anofjax.selection",
                     "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay",
                     "anofjax.entries", "anofjax.compare", "anofjax.staleness", "anofjax.report", "anofjax.pool_fit", "anofjax.budget")),
-    ("deployment", ("anofjax.deploy", "anofjax.robot_scorer")),
+    ("deployment", ("anofjax.deploy", "anofjax.iree_build", "anofjax.robot_scorer")),
 ]
 
 
