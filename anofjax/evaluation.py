@@ -20,8 +20,14 @@ def _subset_index(n_all: int, n: int, seed: int) -> np.ndarray:
   return np.sort(np.random.default_rng(seed).choice(n_all, n, replace=False))
 
 
-def _subset(w, n: int, seed: int):
-  return w.take(_subset_index(len(w), n, seed))
+def on_chain_windows(default: dict, cal_index: np.ndarray, test_index: np.ndarray, k_std: float) -> dict:
+  """The paper's figures of the default scorer on the windows a chain scorer saw, so that the two are
+  compared on the same windows (a chain's subset is small: its AUROC has a sampling spread of its own).
+  default: the default scorer's `calibration` [N_cal] and `test` [N_test] scores and test `label`;
+  cal_index, test_index: the chain's subset of each split."""
+  m = metrics.detection_metrics(default["test"][test_index], default["label"][test_index],
+                                default["calibration"][cal_index], k_std)
+  return {k: m[k] for k in ("F1_c", "F1_best", "AUROC", "AUPRC")}
 
 
 def by_kind(scores: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
@@ -63,6 +69,7 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
   """Rows of eval.json: one per scorer of the detector. A multi-step chain (AnoF-Diff's iterative
   scorer costs T / K times the parallel one; ImDiffusion's) sees a fixed random subset of each split,
   of the size its method's CHAINS names (config.eval.iterative_windows, config.eval.chain_windows).
+  A chain's row carries the default scorer's figures on the chain's windows (`default_on_same_windows`).
   scores: filled with each scorer's per-window scores, labels and window origins (scores.npz)."""
   scores = {} if scores is None else scores
   ec = config.eval
@@ -73,11 +80,14 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
     cal, test, kinds = splits["calibration"], splits["test"], splits["test_kind"]
     if name == "iterative" and not ec.iterative:
       continue
+    same = {}
     if name in detector.chains:  # a multi-step chain: a fixed random subset of each split
       n = ec[detector.chains[name]]
-      cal = _subset(cal, n, ec.seed)
-      keep = _subset_index(len(test), n, ec.seed + 1)
-      test, kinds = test.take(keep), kinds[keep]
+      cal_index, keep = _subset_index(len(cal), n, ec.seed), _subset_index(len(test), n, ec.seed + 1)
+      cal, test, kinds = cal.take(cal_index), test.take(keep), kinds[keep]
+      if i > 0 and names[0] not in detector.chains:
+        same = dict(default_on_same_windows=dict(
+            scorer=names[0], **on_chain_windows(scores[names[0]], cal_index, keep, ec.k_std)))
     if progress:
       print(f"scoring {len(cal)} calibration + {len(test)} test windows ({detector.name}, {name})", flush=True)
     k = jax.random.fold_in(key, i)
@@ -86,7 +96,7 @@ def evaluate(config: ml_collections.ConfigDict, detector, splits: dict, progress
     m = metrics.detection_metrics(s_test, test.label, s_cal, ec.k_std)
     rows.append(dict(task=config.data.task, method=detector.name, scorer=name, **m,
                      **more_metrics(s_test, test, s_cal, m["threshold"], config),
-                     n_calibration=len(cal), n_test=len(test), by_kind=by_kind(s_test, test.label, kinds)))
+                     n_calibration=len(cal), n_test=len(test), by_kind=by_kind(s_test, test.label, kinds), **same))
     scores[name] = dict(calibration=s_cal, test=s_test, label=test.label, episode=test.episode, start=test.start)
   return rows
 

@@ -57,6 +57,25 @@ def test_a_chain_scorer_sees_a_fixed_subset_of_chain_windows(chain_windows, expe
   assert {"F1_q99", "VUS_ROC", "VUS_PR", "events"} <= set(rows["plain"])
 
 
+def test_a_chain_row_carries_the_default_scorers_figures_on_its_own_windows():
+  """The fake's chain scores as its default scorer does: on the chain's windows the two agree exactly,
+  while the default's own row (every window) differs."""
+  rng = np.random.default_rng(1)
+  splits = {"calibration": _split(rng, 40), "test": _split(rng, 60, anomalous=True)}
+  splits["test"].force[::2] -= 2.5  # anomalies 0.5 above normal: AUROC well below 1
+  splits["test_kind"] = np.where(splits["test"].label == 1, "bump", "normal")
+  cfg = configs.get_config("smoke", task="placement")
+  cfg.unlock()
+  cfg.eval.chain_windows = 12
+  rows = {r["scorer"]: r for r in evaluation.evaluate(cfg, _Fake(), splits, progress=False)}
+  same = rows["chain"]["default_on_same_windows"]
+  assert same["scorer"] == "plain" and "default_on_same_windows" not in rows["plain"]
+  for k in ("F1_c", "F1_best", "AUROC", "AUPRC"):
+    assert same[k] == pytest.approx(rows["chain"][k])
+  assert rows["plain"]["n_test"] == 60 and rows["chain"]["n_test"] == 12
+  assert rows["plain"]["AUROC"] < 0.95 and rows["plain"]["AUROC"] != pytest.approx(same["AUROC"])
+
+
 def test_rate_upper_bound_is_garwoods_exact_poisson_bound():
   # Published one-sided 95 % upper limits of a Poisson mean for 0, 1, 5 and 10 events.
   for count, upper in ((0, 2.9957), (1, 4.7439), (5, 10.5130), (10, 16.9622)):
