@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import sys
+import time
 
 import ml_collections
 from absl import flags
@@ -161,9 +162,12 @@ def main(argv=None) -> int:
       print(f"{method}/{task}/seed{seed}: taken from {path} (same key)", flush=True)
       done[cell] = stored[keys[cell]]
     else:
+      start = time.monotonic()
       rows = run_one(method, task, seed, fv.variant, fv.workdir, fv.progress, overrides, fv.finished_only,
                      shared, fv.evaluate)
-      done[cell] = [dict(r, seed=seed, entry=method, default=(i == 0), cell=keys[cell]) for i, r in enumerate(rows)]
+      took = dict(cell_seconds=round(time.monotonic() - start, 1))  # fit (or restore) and score, this process
+      done[cell] = [dict(r, seed=seed, entry=method, default=(i == 0), cell=keys[cell], **took)
+                    for i, r in enumerate(rows)]
     if fv.evaluate:  # this run's cells so far, and the earlier run's rows of those still to come
       staleness.write_json(path, [r for c in cells for r in done.get(c, stored.get(keys[c], []))])
   if not fv.evaluate:

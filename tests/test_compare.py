@@ -133,6 +133,7 @@ def test_a_stopped_comparison_resumes_from_its_results_without_the_workdirs(tmp_
   # seed by seed; knn_stats runs the first seed only
   assert [(r["entry"], r["seed"]) for r in rows] == [("iforest_stats", 0), ("knn_stats", 0), ("iforest_stats", 1)]
   assert rows[0] == first[0] and len({r["cell"] for r in rows}) == 3
+  assert all(isinstance(r["cell_seconds"], float) for r in rows)  # the wall time of each cell's fit and score
   assert "taken from" in capsys.readouterr().out
   # without the workdirs: every cell from results.json, nothing fitted
   import shutil
