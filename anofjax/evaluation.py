@@ -118,6 +118,13 @@ def more_metrics(s_test: np.ndarray, test, s_cal: np.ndarray, tau: float, config
   return out
 
 
+def read_rows(path: str) -> list[dict]:
+  """The rows of an eval.json ({"rows": [...]}) or of a comparison's results.json (a list of them)."""
+  with open(path) as f:
+    data = json.load(f)
+  return data if isinstance(data, list) else data["rows"]
+
+
 def format_table(rows: list[dict]) -> str:
   head = f"{'task':<10} {'method':<20} {'scorer':<10} {'F1_c':>6} {'F1_best*':>8} {'AUROC':>6} {'AUPRC':>6}"
   lines = [head, "-" * len(head)]

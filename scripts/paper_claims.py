@@ -16,26 +16,18 @@ python scripts/paper_claims.py results/sim3-default/results.json > results/sim3-
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
-from anofjax import report
+from anofjax import entries, evaluation, report
 
 METHOD, ABLATION = "AnoF-Diff", "Diffusion ablation"
 METRICS = ("AUROC", "AUPRC", "F1_c")
 COLLAPSE_GAP = 0.1
 LEVEL_BAND = 0.03
-TASKS = ("placement", "prying", "socket", "nut")
 # The paper's Table I / II AUROC: AnoF-Diff (iterative), its ablation, AnoF-Diff (parallel).
 PAPER = {"placement": (0.984, 0.974, 0.967), "prying": (0.992, 0.963, 0.965),
          "socket": (0.909, 0.626, 0.959), "nut": (0.971, 0.565, 0.974)}
-
-
-def _rows(path: str) -> list[dict]:
-  with open(path) as f:
-    data = json.load(f)
-  return data if isinstance(data, list) else data["rows"]
 
 
 def _by_seed(rows, task, method, scorer=None) -> dict[int, dict]:
@@ -46,7 +38,7 @@ def _by_seed(rows, task, method, scorer=None) -> dict[int, dict]:
 
 def _tasks(rows) -> list[str]:
   present = {r["task"] for r in rows}
-  return [t for t in TASKS if t in present] + sorted(present - set(TASKS))
+  return [t for t in entries.TASKS if t in present] + sorted(present - set(entries.TASKS))
 
 
 def lead(rows: list[dict]) -> list[list]:
@@ -106,7 +98,7 @@ def main(argv=None) -> None:
   ap = argparse.ArgumentParser()
   ap.add_argument("path")
   args = ap.parse_args(argv)
-  rows = _rows(args.path)
+  rows = evaluation.read_rows(args.path)
   print("## Does AnoF-Diff lead every method?\n")
   print(report.markdown(["task", "metric", "AnoF-Diff", "runner-up", "runner-up's", "margin", "leads",
                          "AnoF-Diff seeds", "methods"], lead(rows)), end="")

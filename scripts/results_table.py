@@ -10,11 +10,10 @@ python scripts/results_table.py --hours results/sim3-default/results.json   # wa
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
-from anofjax import report
+from anofjax import evaluation, report
 
 TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("push", "push_state", "obstruction", "missing")
@@ -26,12 +25,6 @@ def _order(key) -> tuple:
   group = 0 if method == "AnoF-Diff" else 1 if "ablation" in method else 2
   return (TASKS.index(task) if task in TASKS else 9, group, method,
           {"parallel": 0, "paper": 1, "iterative": 2}.get(scorer, 3), scorer)
-
-
-def _rows(path: str) -> list[dict]:
-  with open(path) as f:
-    data = json.load(f)
-  return data if isinstance(data, list) else data["rows"]
 
 
 def _mean(values) -> float | None:
@@ -64,11 +57,11 @@ def main(argv=None) -> None:
                   "cell_seconds) per method instead")
   args = ap.parse_args(argv)
   if args.hours:
-    print(report.markdown(*hours([r for p in args.paths for r in _rows(p)])), end="")
+    print(report.markdown(*hours([r for p in args.paths for r in evaluation.read_rows(p)])), end="")
     return
   groups = {}
   for p in args.paths:
-    for r in _rows(p):
+    for r in evaluation.read_rows(p):
       if not args.default_only or r.get("default", True):
         groups.setdefault((r["method"], r["scorer"], r["task"]), []).append(r)
   get = lambda rs, k: _mean(r.get(k) for r in rs)
