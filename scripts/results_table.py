@@ -14,16 +14,17 @@ import argparse
 import numpy as np
 
 from anofjax import evaluation, report
+from anofjax.entries import TASKS
 
-TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("push", "push_state", "obstruction", "missing")
 
 
 def _order(key) -> tuple:
-  """Per task: AnoF-Diff, the ablations, the rest; each method's scorers as parallel, paper, iterative."""
+  """Per task (the simulated ones in the paper's order, then the others by name): AnoF-Diff, the
+  ablations, the rest; each method's scorers as parallel, paper, iterative."""
   method, scorer, task = key
   group = 0 if method == "AnoF-Diff" else 1 if "ablation" in method else 2
-  return (TASKS.index(task) if task in TASKS else 9, group, method,
+  return (TASKS.index(task) if task in TASKS else len(TASKS), task, group, method,
           {"parallel": 0, "paper": 1, "iterative": 2}.get(scorer, 3), scorer)
 
 
