@@ -1,4 +1,5 @@
-"""scripts/results_table.py: the order of its rows, and --hours (the wall time of a comparison's cells, counted once per cell)."""
+"""scripts/results_table.py: the order of its rows, and --hours (the wall time of a comparison's cells,
+counted once per cell)."""
 
 import json
 
