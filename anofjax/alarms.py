@@ -43,8 +43,8 @@ from anofjax import values
 
 KINDS = ("threshold", "persistence", "cusum", "hysteresis")
 THRESHOLD_FITS = ("max", "mean_std", "quantile")  # fit_threshold: of the normal scores themselves
-FITS = ("gumbel", "loggumbel", "gpd", "empirical")  # fit_rule: of the per-run maxima of D
-GPD_TAIL = 0.25  # the "gpd" fit's tail: the largest quarter of the runs' maxima
+FITS = ("gumbel", "loggumbel", "gpd", "exponential", "empirical")  # fit_rule: of the per-run maxima of D
+GPD_TAIL = 0.25  # the "gpd" and "exponential" fits' tail: the largest quarter of the runs' maxima
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,7 +230,10 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   Frechet-like heavy tail, which extrapolates to a higher level on heavy-tailed maxima;
   "gpd": peaks over a threshold, a generalised Pareto fit of the excesses of the largest GPD_TAIL of
   the maxima over the smallest of them; its shape is fitted, so the tail may be light, exponential
-  (as Gumbel's) or heavy: what a CUSUM's maxima need (docs/alarms.md);
+  (as Gumbel's) or heavy;
+  "exponential": peaks over the same threshold with an exponential tail (the GPD of shape 0), the
+  tail of a one-sided CUSUM's maximum (P(max S > h) ~ C exp(-theta h), Siegmund), whose one fitted
+  parameter, the mean excess, is steadier than the GPD's two on a few dozen maxima;
   "empirical": their (1 - p) quantile, which cannot go beyond the largest maximum (with R runs,
   rates below about 1 / R per run are out of its reach).
   """
@@ -243,8 +246,8 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
     return float(np.quantile(m, 1.0 - p))
   if fit not in FITS:
     raise ValueError(f"fit must be one of {FITS}, got {fit!r}")
-  if fit == "gpd":
-    return _gpd_level(m, p)
+  if fit in ("gpd", "exponential"):
+    return _gpd_level(m, p, exponential=fit == "exponential")
   log = fit == "loggumbel"
   if log:  # runs whose maximum is <= 0 (a CUSUM that never left 0) never alarm at a level > 0
     frac = float((m > 0).mean())
@@ -261,14 +264,17 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   return float(np.exp(q)) if log else q
 
 
-def _gpd_level(m: np.ndarray, p: float) -> float:
+def _gpd_level(m: np.ndarray, p: float, exponential: bool = False) -> float:
   if p >= GPD_TAIL:  # inside the body of the maxima: no tail model needed
     return float(np.quantile(m, 1.0 - p))
   u = float(np.quantile(m, 1.0 - GPD_TAIL))
   excess = m[m > u] - u
   if len(excess) < 3 or np.ptp(excess) == 0:
-    raise ValueError(f"{len(excess)} distinct maxima above the {1 - GPD_TAIL:.0%} quantile: the gpd fit needs "
-                     f"more normal runs (about {int(np.ceil(12 / GPD_TAIL))}+) or another fit")
+    raise ValueError(f"{len(excess)} distinct maxima above the {1 - GPD_TAIL:.0%} quantile: the "
+                     f"{'exponential' if exponential else 'gpd'} fit needs more normal runs (about "
+                     f"{int(np.ceil(12 / GPD_TAIL))}+) or another fit")
+  if exponential:  # the GPD of shape 0: its (1 - q) quantile is u - mean excess * log q
+    return u + float(excess.mean()) * float(np.log(GPD_TAIL / p))
   shape, _, scale = stats.genpareto.fit(excess, floc=0.0)
   return u + float(stats.genpareto.ppf(1.0 - p / GPD_TAIL, shape, 0.0, scale))
 

@@ -168,3 +168,34 @@ def test_calibration_and_rules_refuse_what_has_no_answer():
   with pytest.raises(ValueError, match="a threshold .* or an alarm rule"):
     online.StreamingScorer(lambda p, w, k: w["force"][:, -1, 0], {}, L, {"force": 1, "state": 0, "cond": 0},
                            threshold=1.0, rule=alarms.Rule("threshold", 1.0))
+
+
+def test_the_exponential_fit_is_the_shape_zero_tail_over_the_upper_quarter_by_hand():
+  m = np.arange(100.0)  # the 0.75 quantile 74.25; the 25 maxima above it exceed it by 12.75 on average
+  assert alarms.level_for(m, 0.025, "exponential") == pytest.approx(74.25 + 12.75 * np.log(10.0))
+  assert alarms.level_for(m, 0.5, "exponential") == pytest.approx(np.quantile(m, 0.5))  # inside the body
+
+
+def _ar1_runs(rng, n: int, length: int = 600, phi: float = 0.9) -> np.ndarray:
+  """[n, length] normal scores of known law: AR(1) noise of unit variance (memory about 10 samples) on
+  a phase mean, 0 but for a 'contact phase' of 1.0 at samples 200-399."""
+  e = rng.standard_normal((n, length))
+  x = np.empty_like(e)
+  x[:, 0] = e[:, 0]
+  for t in range(1, length):
+    x[:, t] = phi * x[:, t - 1] + np.sqrt(1 - phi ** 2) * e[:, t]
+  return x + np.where((np.arange(length) >= 200) & (np.arange(length) < 400), 1.0, 0.0)
+
+
+def test_the_exponential_fit_calibrates_a_cusum_beyond_the_recorded_runs_where_gumbel_does_not():
+  """200 normal runs of 6 s at 100 Hz, a CUSUM fitted for 2 false alarms per hour: a per-run chance of
+  1/300, beyond the reach of 200 runs' empirical quantile. Counted on 30,000 fresh runs (50 h) of the
+  same law: the exponential tail lands within a factor of 2 of the target, the Gumbel fit above it."""
+  rng = np.random.default_rng(7)
+  cal = list(_ar1_runs(rng, 200))
+  fresh = _ar1_runs(rng, 30_000).T  # [T, runs]
+  per_h = {}
+  for fit in ("exponential", "gumbel"):
+    a, _ = alarms.run(alarms.fit_rule("cusum", cal, 100.0, 2.0, fit=fit), fresh)
+    per_h[fit] = a.any(axis=0).sum() / 50.0
+  assert 1.0 <= per_h["exponential"] <= 4.0 < per_h["gumbel"], per_h
