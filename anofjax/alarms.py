@@ -232,8 +232,8 @@ def level_for(maxima, p: float, fit: str = "gumbel") -> float:
   the maxima over the smallest of them; its shape is fitted, so the tail may be light, exponential
   (as Gumbel's) or heavy;
   "exponential": peaks over the same threshold with an exponential tail (the GPD of shape 0), the
-  tail of a one-sided CUSUM's maximum (P(max S > h) ~ C exp(-theta h), Siegmund), whose one fitted
-  parameter, the mean excess, is steadier than the GPD's two on a few dozen maxima;
+  tail of a one-sided CUSUM's maximum (P(max S > h) ~ C exp(-theta h), Siegmund): one fitted
+  parameter, the mean excess, where the GPD fits two;
   "empirical": their (1 - p) quantile, which cannot go beyond the largest maximum (with R runs,
   rates below about 1 / R per run are out of its reach).
   """
