@@ -3,17 +3,21 @@ long normal stream, and the AMOC curve of each rule.
 
 python -m anofjax.online_long --workdir runs/socket [--hours=1] [--target_per_h=1] [--rolling]
     [--alarm_rules=threshold,persistence,cusum,hysteresis] [--fit=gumbel] [--calibration_minutes=10]
+    [--split=test]
 
 1. Calibrate: every normal episode of the calibration split and a separate calibration stream of
    `--calibration_minutes` of normal operation; each alarm rule's level fitted to the per-run maxima of
    its statistic for `--target_per_h` false alarms per hour (anofjax.alarms.fit_rule).
 2. Count: stream `--hours` of back-to-back normal episodes (anofjax.sim.dataset.load_stream, seeds of
-   their own) and the test split's anomalous episodes; false alarms are alarm onsets in the normal
+   their own) and the `--split` split's anomalous episodes; false alarms are alarm onsets in the normal
    stream, counted, not extrapolated; detection, delay and stops before the onset on the anomalous.
+   --split=validation: the validation split and a validation stream (seeds apart from the test
+   stream's), where anofjax.online_selection chooses a rule and fit.
 3. AMOC: each rule's level swept over a grid; false stops per hour against the median delay and
    the detected share.
 4. Write workdir/online_long-{full,rolling}-FIT.json (score settings given with --config.eval.timesteps/
-   --config.eval.error and other --calibration_minutes add a suffix: -t1_10_20-norm-cal60min); the scores are kept in
+   --config.eval.error and other --calibration_minutes add a suffix: -t1_10_20-norm-cal60min, --split=validation
+   -validation); the scores are kept in
    workdir/online_scores/ (resumable: a killed run scores only the episodes it had not scored).
 
 Scores are those of the streaming scorer, in batches (online_eval.episode_scores, tested equal):
@@ -39,16 +43,18 @@ from anofjax import workdir as workdir_lib
 RESULT_FILE = "online_long-{mode}-{fit}{tag}.json"  # mode: "full"/"rolling"; fit: alarms.FITS; tag: run_tag
 CALIBRATION_MINUTES = 10.0
 SCORES_DIR = "online_scores"
+SPLITS = ("test", "validation")  # where the anomalous episodes and the counted normal stream come from
 
 
-def run_tag(score: dict, calibration_minutes: float = CALIBRATION_MINUTES) -> str:
-  """The result file's suffix for score settings given instead of the workdir's and a calibration
-  stream of other than the default minutes ("" for neither), e.g. {"timesteps": (1, 10, 20), "error":
-  "norm"}, 60 -> "-t1_10_20-norm-cal60min"."""
+def run_tag(score: dict, calibration_minutes: float = CALIBRATION_MINUTES, split: str = "test") -> str:
+  """The result file's suffix for score settings given instead of the workdir's, a calibration stream
+  of other than the default minutes and the validation split ("" for none), e.g. {"timesteps": (1, 10,
+  20), "error": "norm"}, 60, "validation" -> "-t1_10_20-norm-cal60min-validation"."""
   out = "-t" + "_".join(map(str, score["timesteps"])) if "timesteps" in score else ""
   out += f"-{score['error']}" if "error" in score else ""
   out += f"-{score['pool']}" if "pool" in score else ""
-  return out + (f"-cal{calibration_minutes:g}min" if calibration_minutes != CALIBRATION_MINUTES else "")
+  out += f"-cal{calibration_minutes:g}min" if calibration_minutes != CALIBRATION_MINUTES else ""
+  return out + ("" if split == "test" else f"-{split}")
 
 
 def cached_scores(path: str, episodes, score_of, progress: bool = True, every: int = 20) -> list[np.ndarray]:
@@ -88,14 +94,17 @@ def cached_scores(path: str, episodes, score_of, progress: bool = True, every: i
 def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
         rolling: bool = False, calibration_minutes: float = CALIBRATION_MINUTES, k: int = 3, n: int = 5,
         ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
-        progress: bool = True, stream_block: int | None = None, **score_settings) -> dict:
+        progress: bool = True, stream_block: int | None = None, split: str = "test", sweep: bool = True,
+        **score_settings) -> dict:
   """Steps 1-4 of the module docstring; returns (and writes) online_long-MODE-FIT.json's content.
-  stream_block: episodes per simulated block of the streams (default sim.dataset.STREAM_BLOCK)."""
+  stream_block: episodes per simulated block of the streams (default sim.dataset.STREAM_BLOCK).
+  split: of SPLITS, the anomalous episodes' split and the counted stream's purpose.
+  sweep: also each rule's AMOC curve (step 3)."""
   from anofjax import sources  # the edge that reads episodes
   from anofjax.sim import dataset as sim_dataset
 
   check_settings(hours, target_per_h, kinds, fit, calibration_minutes, k, n, ref_quantile, low_quantile, seed, batch,
-                 stream_block)
+                 stream_block, split)
   workdir_lib.check_writable(workdir)  # the scores and the result go there: refused before hours of simulation
   restored = detector.load(workdir, **score_settings)
   dc = ml_collections.ConfigDict(restored.meta["config"]["data"])
@@ -124,10 +133,11 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   if calibration_minutes > 0:
     cal += cached(f"calibration-stream{calibration_minutes:g}min",
                   sim_dataset.load_stream(dc.task, calibration_minutes / 60.0, "calibration", **common))
-  test = eps["test"]
+  test = eps[split]
   anom = test.select(np.flatnonzero(test.episode_kind != "normal"))
-  stream = sim_dataset.load_stream(dc.task, hours, "test", **common)
-  scores = cached("anomalous", anom) + cached(f"stream{hours:g}h", stream)
+  stream = sim_dataset.load_stream(dc.task, hours, split, **common)
+  prefix = "" if split == "test" else f"{split}-"
+  scores = cached(f"{prefix}anomalous", anom) + cached(f"{prefix}stream{hours:g}h", stream)
   labels = [anom.episode(i)["label"] for i in range(anom.num_episodes)] + \
            [np.zeros(int(e - s), bool) for s, e in zip(stream.episode_starts, stream.episode_ends)]
   rate = float(test.meta["rate_hz"])
@@ -135,7 +145,7 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   hp = restored.recipe["hp"]
   network = (dict(down_dims=hp["down_dims"], res_blocks=hp["res_blocks"], prediction=hp["prediction"])
              if restored.recipe["method"] == "anofdiff" else None)
-  result = dict(settings, task=dc.task, workdir=workdir, detector=restored.name, network=network,
+  result = dict(settings, task=dc.task, split=split, workdir=workdir, detector=restored.name, network=network,
                 state_scaling=dc.state_scaling, target_per_h=target_per_h, fit=fit, rate_hz=rate,
                 calibration_minutes=calibration_minutes,
                 calibration_runs=len(cal), calibration_hours=sum(len(c) for c in cal) / rate / 3600.0)
@@ -146,10 +156,10 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
   magnitudes = list(anom.anomaly_magnitude) + [0.0] * stream.num_episodes
   # "rules": the result file's key for the alarm rules, as the files on disk and scripts/online_summary.py have it
   result["rules"] = online_eval.rate_rules(cal, scores, labels, rate, kinds, target_per_h, fit, k, n, ref_quantile,
-                                          low_quantile, sweep=True, episode_kinds=episode_kinds,
+                                          low_quantile, sweep=sweep, episode_kinds=episode_kinds,
                                           episode_magnitudes=magnitudes)
   name = RESULT_FILE.format(mode="rolling" if rolling else "full", fit=fit,
-                            tag=run_tag(score_settings, calibration_minutes))
+                            tag=run_tag(score_settings, calibration_minutes, split))
   path = os.path.join(workdir, name)
   with workdir_lib.writing(path), open(path, "w") as f:
     json.dump(result, f, indent=1)
@@ -159,7 +169,7 @@ def run(workdir: str, hours: float = 1.0, target_per_h: float = 1.0, kinds=alarm
 def check_settings(hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.KINDS, fit: str = "gumbel",
                    calibration_minutes: float = CALIBRATION_MINUTES, k: int = 3, n: int = 5,
                    ref_quantile: float = 0.95, low_quantile: float = 0.9, seed: int = 0, batch: int = 256,
-                   stream_block: int | None = None) -> None:
+                   stream_block: int | None = None, split: str = "test") -> None:
   """ValueError naming the flag, its value and the fix for any of `run`'s settings out of range; `run` and
   the command line call it before anything is simulated or scored (a --calibration_minutes of -5 would
   silently drop the calibration stream, a --hours of 0 fail after minutes of calibration scoring)."""
@@ -169,6 +179,9 @@ def check_settings(hours: float = 1.0, target_per_h: float = 1.0, kinds=alarms.K
                 fix="minutes of the separate normal calibration stream (0: none, the calibration split's normal "
                     f"episodes only), e.g. --calibration_minutes={CALIBRATION_MINUTES:g}")
   values.number("--seed", seed, integer=True, fix="the streaming noise key, e.g. --seed=0")
+  if split not in SPLITS:
+    raise ValueError(f"--split = {split!r}: must be one of {SPLITS} (test: the counted stream; validation: "
+                     "the stream a rule and fit are chosen on)")
   values.number("batch", batch, lo=1, integer=True, fix="windows scored per call, e.g. 256")
   if stream_block is not None:
     values.number("stream_block", stream_block, lo=1, integer=True, fix="episodes per simulated block, or None")
@@ -190,6 +203,7 @@ def _define(fv: flags.FlagValues) -> None:
   flags.DEFINE_float("ref_quantile", 0.95, "CUSUM's reference: this quantile of normal scores", flag_values=fv)
   flags.DEFINE_float("low_quantile", 0.9, "hysteresis' re-arm level: this quantile of normal scores", flag_values=fv)
   flags.DEFINE_integer("seed", 0, "streaming noise key", flag_values=fv)
+  flags.DEFINE_enum("split", "test", SPLITS, "the anomalous episodes' split and the counted stream", flag_values=fv)
   config_validation.define_score_settings(fv)
 
 
@@ -198,7 +212,7 @@ def main(argv=None) -> None:
   fv = cli.parse(_define, argv, prog, __doc__)
   kw = dict(hours=fv.hours, target_per_h=fv.target_per_h, kinds=tuple(fv.alarm_rules), fit=fv.fit,
             calibration_minutes=fv.calibration_minutes, k=fv.k, n=fv.n, ref_quantile=fv.ref_quantile,
-            low_quantile=fv.low_quantile, seed=fv.seed)
+            low_quantile=fv.low_quantile, seed=fv.seed, split=fv.split)
   cli.check(prog, lambda: check_settings(**kw))
   r = run(fv.workdir, rolling=fv.rolling, **kw, **config_validation.score_settings(fv))
   for kd, o in r["rules"].items():

@@ -19,7 +19,8 @@ LAYERS = [
     ("inference", ("anofjax.checkpoint", "anofjax.migrate", "anofjax.detector")),
     ("experiment", ("anofjax.train", "anofjax.evaluation", "anofjax.metrics", "anofjax.range_metrics",
                     "anofjax.config_validation", "anofjax.workdir", "anofjax.experiment", "anofjax.selection",
-                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.export", "anofjax.replay",
+                    "anofjax.online", "anofjax.online_eval", "anofjax.online_long", "anofjax.online_selection",
+                    "anofjax.export", "anofjax.replay",
                     "anofjax.entries", "anofjax.compare", "anofjax.staleness", "anofjax.report", "anofjax.pool_fit", "anofjax.budget")),
     ("deployment", ("anofjax.deploy", "anofjax.iree_build", "anofjax.robot_scorer")),
 ]

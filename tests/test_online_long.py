@@ -2,11 +2,13 @@
 stream, and on a small stream the false alarms online_long counts are those of the streaming scorer
 fed sample by sample."""
 
+import os
+
 import jax
 import numpy as np
 import pytest
 
-from anofjax import alarms, detector, online_eval, online_long
+from anofjax import alarms, detector, online_eval, online_long, sources
 from anofjax.data import episodes as episodes_lib
 from anofjax.sim import dataset as sim_dataset
 
@@ -42,6 +44,7 @@ def test_score_settings_and_calibration_minutes_given_on_the_command_line_name_t
   assert online_long.run_tag({"timesteps": (1, 90), "error": "norm"}, 60) == "-t1_90-norm-cal60min"
   assert online_long.run_tag({"pool": "fused"}) == "-fused"
   assert online_long.run_tag({}, 2.5) == "-cal2.5min"
+  assert online_long.run_tag({}, 60, "validation") == "-cal60min-validation"
   assert online_long.RESULT_FILE.format(mode="rolling", fit="gumbel", tag="-norm") == \
       "online_long-rolling-gumbel-norm.json"
 
@@ -83,7 +86,9 @@ def test_the_normal_stream_lasts_its_hours_is_cached_and_a_longer_one_extends_it
   longer = sim_dataset.load_stream("placement", 20 / 3600, seed=0, block=2, progress=False, workers=1)
   np.testing.assert_array_equal(longer.force[:len(short.force)], short.force)
   cal = sim_dataset.load_stream("placement", 10 / 3600, "calibration", seed=0, block=2, progress=False, workers=1)
-  assert not np.array_equal(cal.force[:100], short.force[:100])  # seeds of their own
+  val = sim_dataset.load_stream("placement", 10 / 3600, "validation", seed=0, block=2, progress=False, workers=1)
+  for a, b in ((cal, short), (val, short), (val, cal)):
+    assert not np.array_equal(a.force[:100], b.force[:100])  # seeds of their own
   with pytest.raises(ValueError, match="purpose must be one of"):
     sim_dataset.load_stream("placement", 1.0, "train")
 
@@ -116,6 +121,17 @@ def test_on_a_small_stream_the_counted_false_alarms_are_the_alarm_onsets_of_its_
   assert out["false_alarms_per_h"] == pytest.approx(onsets / out["hours_normal"])
   rates = [a["false_alarms_per_h"] for a in out["amoc"]]
   assert rates == sorted(rates, reverse=True)  # a higher level never alarms more
+  val = online_long.run(workdir, hours=30 / 3600, target_per_h=300.0, kinds=("threshold",), rolling=True,
+                        calibration_minutes=0.3, progress=False, stream_block=2, split="validation", sweep=False)
+  vo = val["rules"]["threshold"]
+  assert vo["params"] == out["params"]  # the same calibration
+  vstream = sim_dataset.load_stream("placement", 30 / 3600, "validation", seed=smoke_run[0].data.seed, block=2,
+                                    progress=False)
+  assert val["split"] == "validation" and "amoc" not in vo
+  assert vo["hours_normal"] == pytest.approx(len(vstream.label) / 100 / 3600)
+  kinds = sources.load_episodes(smoke_run[0].data, progress=False)["validation"].episode_kind
+  assert [r["kind"] for r in vo["anomalous_runs"]] == [k for k in kinds if k != "normal"]
+  assert os.path.exists(os.path.join(workdir, "online_long-rolling-gumbel-cal0.3min-validation.json"))
 
 
 def test_online_long_refuses_recordings_and_rolling_k_without_noise_levels_before_scoring(tmp_path):

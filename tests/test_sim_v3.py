@@ -133,7 +133,10 @@ def test_validation_episodes_come_from_seeds_no_other_split_or_stream_uses():
   for seed in range(4):
     seeds = {s: dataset.split_seed(seed, s) for s in dataset.SPLITS}
     assert len(set(seeds.values())) == len(seeds)
-    streams = {seed * 1000 + off + b for off in dataset.STREAM_OFFSETS.values() for b in range(400)}
+    per_purpose = [{seed * 1000 + off + b for b in range(dataset.MAX_STREAM_BLOCKS)}
+                   for off in dataset.STREAM_OFFSETS.values()]
+    streams = set().union(*per_purpose)
+    assert len(streams) == sum(map(len, per_purpose))  # no two purposes share a seed
     others = {dataset.split_seed(s, sp) for s in range(50) for sp in dataset.SPLITS} - {seeds["validation"]}
     assert seeds["validation"] not in streams | others
   # ... and they are drawn like test: the same mix of kinds from the same generator.

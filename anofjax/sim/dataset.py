@@ -64,8 +64,10 @@ def load(task: str, seed: int = 0, sizes: dict | None = None, workers: int | Non
   return out
 
 
-# Seeds of the long normal streams: seed * 1000 + offset + block, apart from split_seed's 1..3.
-STREAM_OFFSETS = {"test": 100, "calibration": 500}
+# Seeds of the long normal streams: seed * 1000 + offset + block, apart from split_seed's 1..4 and from
+# each other: at most MAX_STREAM_BLOCKS blocks each (about 10 h of nut's 5 s episodes, the shortest).
+STREAM_OFFSETS = {"test": 100, "calibration": 500, "validation": 800}
+MAX_STREAM_BLOCKS = 150
 STREAM_BLOCK = 50  # episodes simulated per block; a stream is whole blocks until it lasts `hours`
 
 
@@ -74,8 +76,9 @@ def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, w
                 block: int = STREAM_BLOCK) -> episodes_lib.Episodes:
   """At least `hours` of normal episodes of a task, back to back, generated once and cached.
 
-  purpose: "test" (the stream false alarms are counted on) or "calibration" (a separate stream for
-    setting thresholds); their episodes come from different seeds, and from neither split's.
+  purpose: "test" (the stream false alarms are counted on), "calibration" (a separate stream for
+    setting thresholds) or "validation" (a third, for choosing an alarm rule and fit); their episodes
+    come from different seeds, and from no split's.
   Blocks of `block` episodes are simulated until the total duration reaches `hours`, so a longer
   stream of the same seed and block starts with the episodes of a shorter one.
   """
@@ -94,7 +97,7 @@ def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, w
   else:
     blocks, total = [], 0.0
     while total < hours * 3600.0:
-      if len(blocks) >= 400:
+      if len(blocks) >= MAX_STREAM_BLOCKS:
         raise RuntimeError(f"{task}: {hours} h of normal episodes needs more than {len(blocks)} blocks")
       ep = generate.generate(task, block, 0, seed * 1000 + STREAM_OFFSETS[purpose] + len(blocks), workers, progress,
                              version, noise)
