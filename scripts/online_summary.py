@@ -12,6 +12,9 @@ or missed, by magnitude, where the files record them); --figure: the AMOC curves
 detected share against false stops per hour, over each rule's level sweep), --figure_fit's
 calibrated levels circled, a column per task (hysteresis first alarms where threshold does: not drawn).
 --from_table OUT/all.json summarises an earlier run's rows again, without the files.
+--choice results/selection/online.json (python -m anofjax.online_selection): summary.json adds "chosen"
+(the rule, fit, target and network chosen on validation) and marks the chosen rows, missed.md is the
+chosen rule's and the figure circles the chosen fit's levels.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ TASKS = ("placement", "prying", "socket", "nut")
 KINDS = ("threshold", "persistence", "hysteresis", "cusum")
 FIELDS = ("target_per_h", "hours_normal", "false_alarms", "false_alarms_per_h", "false_stops", "false_stops_per_h",
           "detected", "anomalous", "median_delay_s", "stopped_before_onset")
+SUMMARY = FIELDS + ("false_stops_per_h_upper95", "detected_by_kind", "describe")
 
 
 DEFAULT_SCORE = dict(timesteps=list(scoring.DEFAULT_TIMESTEPS), error=scoring.DEFAULT_ERROR)
@@ -67,7 +71,8 @@ def rows(results: list[dict]) -> list[dict]:
   out = []
   for r in results:
     for rule, o in r["rules"].items():
-      out.append(dict(task=r["task"], detector=r["detector"], mode=_mode(r), rule=rule, describe=o["rule"],
+      out.append(dict(task=r["task"], workdir=r.get("workdir"), detector=r["detector"], mode=_mode(r), rule=rule,
+                      describe=o["rule"],
                       **{k: o[k] for k in FIELDS + ("normal_runs", "delay_p90_s", "detected_by_kind")},
                       false_stops_per_h_upper95=metrics.rate_upper95(o["false_stops"], o["hours_normal"]),
                       fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"],
@@ -152,13 +157,23 @@ def main(argv=None) -> None:
   ap.add_argument("paths", nargs="*", help="online_long-*.json files")
   ap.add_argument("--from_table", help="an earlier OUT/all.json to summarise again instead of the files")
   ap.add_argument("--out", required=True)
-  ap.add_argument("--primary", default="AnoF-Diff:rolling", help="DETECTOR:MODE of summary.json")
+  ap.add_argument("--primary", default="AnoF-Diff:rolling", help="DETECTOR:MODE of summary.json (with --choice: "
+                  "the choice's workdirs)")
   ap.add_argument("--figure")
   ap.add_argument("--figure_fit", default="gumbel", help="whose calibrated points the figure marks")
   ap.add_argument("--figure_skip", default="", help="DETECTOR:MODE,... left out of the figure")
   ap.add_argument("--figure_modes", default="full;rolling", help="the modes drawn, ';'-separated (a variant's "
                   "mode, e.g. 'rolling, 1 block', has commas)")
+  ap.add_argument("--choice", help="online_selection's online.json: the chosen rule and fit")
   args = ap.parse_args(argv)
+  chosen = None
+  if args.choice:
+    with open(args.choice) as f:
+      c = json.load(f)
+    chosen = dict(c["winner"], target_per_h=c["target_per_h"], calibration_minutes=c["calibration_minutes"],
+                  network=c["network"], score=c["score"], rolling=c["rolling"], workdirs=c["workdirs"],
+                  choice=args.choice)
+    args.figure_fit = chosen["fit"]
   if args.from_table:
     with open(args.from_table) as f:
       table = json.load(f)
@@ -167,11 +182,15 @@ def main(argv=None) -> None:
   else:
     table = rows([load(p) for p in args.paths])
   det, _, mode = args.primary.rpartition(":")
-  summary = {}
+  summary = {} if chosen is None else {"chosen": chosen}
+  primary = ((lambda r: r["detector"] == det and r["mode"] == mode) if chosen is None else
+             (lambda r: r["workdir"] in chosen["workdirs"].values()))  # the choice's workdirs, whatever their mode
   for r in table:
-    if r["detector"] == det and r["mode"] == mode:
-      summary.setdefault(r["task"], {})[f"{r['rule']}, {r['fit']} fit"] = {
-          k: r[k] for k in FIELDS + ("false_stops_per_h_upper95", "describe")}
+    if primary(r):
+      row = {k: r[k] for k in SUMMARY}
+      if chosen is not None:
+        row["chosen"] = (r["rule"], r["fit"]) == (chosen["rule"], chosen["fit"])
+      summary.setdefault(r["task"], {})[f"{r['rule']}, {r['fit']} fit"] = row
   os.makedirs(args.out, exist_ok=True)
   with open(os.path.join(args.out, "summary.json"), "w") as f:
     json.dump(summary, f, indent=1)
@@ -180,7 +199,7 @@ def main(argv=None) -> None:
   with open(os.path.join(args.out, "summary.md"), "w") as f:
     f.write(markdown(table))
   with open(os.path.join(args.out, "missed.md"), "w") as f:
-    f.write(missed(table))
+    f.write(missed(table, "threshold" if chosen is None else chosen["rule"]))
   if args.figure:
     figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))),
            tuple(args.figure_modes.split(";")))
