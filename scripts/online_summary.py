@@ -113,21 +113,23 @@ def missed(table: list[dict], rule: str = "threshold") -> str:
   return report.markdown(header, rows)
 
 
-def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), modes=("full", "rolling")) -> None:
+def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), modes=("full", "rolling"),
+           target: float | None = None) -> None:
   """Per task: the median delay (top) and the detected share (bottom) against false stops per hour
-  over each rule's level sweep, for the rows of `modes` but not DETECTOR:MODE in `skip`; the levels
-  `fit` calibrated for the target circled."""
+  over each rule's level sweep, for the rows of `modes` (None: every row) but not DETECTOR:MODE in
+  `skip`; the levels `fit` calibrated for the target circled, `target` drawn beside 1 per hour."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
   tasks = [t for t in TASKS if any(r["task"] == t for r in table)]
   fig, axes = plt.subplots(2, len(tasks), figsize=(4.4 * len(tasks), 6.4), squeeze=False, sharex="col")
-  floor = lambda v: max(v, 0.1)  # zero false stops drawn at 0.1 on the log axis
+  zero = 0.1 if target is None else target / 4
+  floor = lambda v: max(v, zero)  # zero false stops drawn at `zero` on the log axis
   for col, t in enumerate(tasks):
     top, bottom = axes[0][col], axes[1][col]
     for r in (r for r in table if r["task"] == t and r["fit"] == fit and r["rule"] != "hysteresis"
-              and r["mode"] in modes and f"{r['detector']}:{r['mode']}" not in skip):
+              and (modes is None or r["mode"] in modes) and f"{r['detector']}:{r['mode']}" not in skip):
       style = dict(ls="-" if r["detector"].startswith("AnoF") else "--", marker=".", lw=1)
       fa = [floor(a["false_stops_per_h"]) for a in r["amoc"]]
       line, = bottom.plot(fa, [a["detected"] / a["anomalous"] for a in r["amoc"]],
@@ -142,9 +144,11 @@ def figure(table: list[dict], path: str, fit: str, skip: set = frozenset(), mode
     for ax in (top, bottom):
       ax.set_xscale("log")
       ax.axvline(1.0, color="k", lw=0.6, ls=":")
+      if target is not None:
+        ax.axvline(target, color="k", lw=0.6, ls="--")
       ax.grid(alpha=0.3)
     top.set_title(t)
-    bottom.set_xlabel("false stops per hour (0 at 0.1)")
+    bottom.set_xlabel(f"false stops per hour (0 at {zero:g})")
   axes[0][0].set_ylabel("median detection delay (s)")
   axes[1][0].set_ylabel("anomalous runs detected")
   axes[1][-1].legend(fontsize=6, loc="upper left")
@@ -200,7 +204,9 @@ def main(argv=None) -> None:
     f.write(markdown(table))
   with open(os.path.join(args.out, "missed.md"), "w") as f:
     f.write(missed(table, "threshold" if chosen is None else chosen["rule"]))
-  if args.figure:
+  if args.figure and chosen is not None:  # the chosen rule's rows, its calibrated point and target marked
+    figure([r for r in table if primary(r)], args.figure, chosen["fit"], modes=None, target=chosen["target_per_h"])
+  elif args.figure:
     figure(table, args.figure, args.figure_fit, set(filter(None, args.figure_skip.split(","))),
            tuple(args.figure_modes.split(";")))
   print(markdown(table))

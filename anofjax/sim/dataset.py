@@ -98,7 +98,9 @@ def load_stream(task: str, hours: float, purpose: str = "test", seed: int = 0, w
     blocks, total = [], 0.0
     while total < hours * 3600.0:
       if len(blocks) >= MAX_STREAM_BLOCKS:
-        raise RuntimeError(f"{task}: {hours} h of normal episodes needs more than {len(blocks)} blocks")
+        raise RuntimeError(f"{task}: {hours} h of normal episodes needs more than {len(blocks)} blocks of {block}, "
+                           "the most a purpose's seeds may span (STREAM_OFFSETS keeps them apart): ask for fewer "
+                           "hours or a larger block")
       ep = generate.generate(task, block, 0, seed * 1000 + STREAM_OFFSETS[purpose] + len(blocks), workers, progress,
                              version, noise)
       blocks.append(ep)
