@@ -4,7 +4,7 @@ python -m anofjax.online_selection --workdirs='runs/online3-1block/*' --out=resu
 
 The candidates (every alarm rule of anofjax.alarms with every fit of alarms.FITS, on the rolling-K
 score of each workdir) and RULE, which picks one of them for every task at once, are written here
-before any run (docs/protocol.md#online-rates). Per workdir (one per simulated task):
+before any run (docs/protocol.md, "The online rule and fit"). Per workdir (one per simulated task):
 1. each candidate is calibrated on the calibration split's normal episodes and CALIBRATION_MINUTES of a
    normal calibration stream for TARGET_PER_H false stops per hour, then run on VALIDATION_HOURS of a
    validation stream and the validation split's anomalous episodes (online_long.run, split="validation");
