@@ -102,13 +102,19 @@ def markdown(rows: list[dict], winner: str) -> str:
   return report.markdown(header, out)
 
 
+def validation_runs(workdir: str, target_per_h: float = TARGET_PER_H, progress: bool = True, **run_kw) -> dict:
+  """{fit: online_long.run's result} of every rule with each fit of alarms.FITS on the workdir's
+  validation split and stream, calibrated as step 1 calibrates them for `target_per_h`."""
+  return {fit: online_long.run(workdir, hours=VALIDATION_HOURS, target_per_h=target_per_h, kinds=alarms.KINDS,
+                               fit=fit, rolling=True, calibration_minutes=CALIBRATION_MINUTES, split="validation",
+                               sweep=False, progress=progress, **run_kw) for fit in alarms.FITS}
+
+
 def choose(workdirs: list[str], out: str, progress: bool = True, **run_kw) -> dict:
   """Steps 1-2: every candidate on each workdir's validation split and stream; OUT/online.json written."""
   results = {}
   for w in workdirs:
-    by_fit = {fit: online_long.run(w, hours=VALIDATION_HOURS, target_per_h=TARGET_PER_H, kinds=alarms.KINDS, fit=fit,
-                                   rolling=True, calibration_minutes=CALIBRATION_MINUTES, split="validation",
-                                   sweep=False, progress=progress, **run_kw) for fit in alarms.FITS}
+    by_fit = validation_runs(w, progress=progress, **run_kw)
     task = by_fit[alarms.FITS[0]]["task"]
     if task in results:
       raise ValueError(f"{w}: a second workdir of task {task!r}; give one workdir per task")

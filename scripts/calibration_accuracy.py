@@ -14,7 +14,7 @@ import argparse
 import glob
 import json
 
-from anofjax import alarms, online_long, online_selection
+from anofjax import online_selection
 
 
 def main(argv=None) -> None:
@@ -26,10 +26,7 @@ def main(argv=None) -> None:
   out = {}
   for target in args.targets:
     for w in sorted(glob.glob(args.workdirs)):
-      for fit in alarms.FITS:
-        r = online_long.run(w, hours=online_selection.VALIDATION_HOURS, target_per_h=target, kinds=alarms.KINDS,
-                            fit=fit, rolling=True, calibration_minutes=online_selection.CALIBRATION_MINUTES,
-                            split="validation", sweep=False, progress=False)
+      for fit, r in online_selection.validation_runs(w, target, progress=False).items():
         for rule, o in r["rules"].items():
           out.setdefault(f"{target:g}", {}).setdefault(f"{rule}, {fit}", {})[r["task"]] = [o["false_stops"],
                                                                                           o["hours_normal"]]

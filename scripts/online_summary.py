@@ -13,7 +13,8 @@ detected share against false stops per hour, over each rule's level sweep), --fi
 calibrated levels circled, a column per task (hysteresis first alarms where threshold does: not drawn).
 --from_table OUT/all.json summarises an earlier run's rows again, without the files.
 --choice results/selection/online.json (python -m anofjax.online_selection): summary.json adds "chosen"
-(the rule, fit, target and network chosen on validation) and marks the chosen rows, missed.md is the
+(the rule, fit, target and network chosen on validation) and holds the test rows of the choice's
+workdirs (whatever their mode), the chosen ones marked; missed.md is the
 chosen rule's and the figure circles the chosen fit's levels.
 """
 
@@ -71,8 +72,8 @@ def rows(results: list[dict]) -> list[dict]:
   out = []
   for r in results:
     for rule, o in r["rules"].items():
-      out.append(dict(task=r["task"], workdir=r.get("workdir"), detector=r["detector"], mode=_mode(r), rule=rule,
-                      describe=o["rule"],
+      out.append(dict(task=r["task"], workdir=r.get("workdir"), split=r.get("split", "test"), detector=r["detector"],
+                      mode=_mode(r), rule=rule, describe=o["rule"],
                       **{k: o[k] for k in FIELDS + ("normal_runs", "delay_p90_s", "detected_by_kind")},
                       false_stops_per_h_upper95=metrics.rate_upper95(o["false_stops"], o["hours_normal"]),
                       fit=r["fit"], calibration_hours=r["calibration_hours"], amoc=o["amoc"],
@@ -177,7 +178,6 @@ def main(argv=None) -> None:
     chosen = dict(c["winner"], target_per_h=c["target_per_h"], calibration_minutes=c["calibration_minutes"],
                   network=c["network"], score=c["score"], rolling=c["rolling"], workdirs=c["workdirs"],
                   choice=args.choice)
-    args.figure_fit = chosen["fit"]
   if args.from_table:
     with open(args.from_table) as f:
       table = json.load(f)
@@ -188,7 +188,7 @@ def main(argv=None) -> None:
   det, _, mode = args.primary.rpartition(":")
   summary = {} if chosen is None else {"chosen": chosen}
   primary = ((lambda r: r["detector"] == det and r["mode"] == mode) if chosen is None else
-             (lambda r: r["workdir"] in chosen["workdirs"].values()))  # the choice's workdirs, whatever their mode
+             (lambda r: r.get("workdir") in chosen["workdirs"].values() and r.get("split", "test") == "test"))
   for r in table:
     if primary(r):
       row = {k: r[k] for k in SUMMARY}

@@ -28,6 +28,9 @@ def test_the_choice_names_the_rule_and_keeps_only_its_workdirs(tmp_path):
   for i, (w, rule) in enumerate((("runs/a/socket", "threshold"), ("runs/b/socket", "cusum"))):
     paths.append(str(tmp_path / f"r{i}.json"))
     json.dump(_result(w, "socket", rule, "gpd", 1, 5.0), open(paths[-1], "w"))
+  paths.append(str(tmp_path / "validation.json"))  # the chosen workdir's validation run: not a test figure
+  json.dump(dict(_result("runs/a/socket", "socket", "threshold", "gpd", 7, 1.0), split="validation"),
+            open(paths[-1], "w"))
   json.dump(choice, open(tmp_path / "online.json", "w"))
   out = tmp_path / "out"
   summary.main(["--choice", str(tmp_path / "online.json"), "--out", str(out)] + paths)
